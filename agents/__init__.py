@@ -1,0 +1,1 @@
+"""Zenoh agent and world processes (issue 4)."""

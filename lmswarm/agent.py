@@ -1,0 +1,193 @@
+"""The agent core: a sans-IO state machine that knows nothing of processes, sockets or clocks.
+
+Per tick k the driver (simulator or process) calls, in order,
+
+1. ``start_tick(k, z)`` - the agent is at s_k and hands in its own seeker reading z_k
+   (``None`` at k = 0); it is quantized here, as every fused measurement is (eq. 20);
+2. ``receive(psi)`` - any number of peers' packets, in any order, duplicates allowed; each
+   (sender, tick) is fused once, late ones too (the emitter is static);
+3. ``decide()`` - fuse what has arrived, plan, and return this tick's Psi packet (eq. 13);
+   ``report()`` instead on the final tick (measurement and state, no plan);
+4. ``end_tick()`` - fuse what arrived since, and fly the first planned action (eq. 2).
+
+Coordination (``planner.coordination``): ``sequential`` plans given the plans of the agents
+before this one in ``order`` that arrived this tick; ``independent`` ignores them; ``joint``
+solves the whole swarm's plan from every agent's known state and flies its own part.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+from lmswarm import streams
+from lmswarm.config import Scenario
+from lmswarm.dynamics import rollout, step
+from lmswarm.filter import ParticleFilter
+from lmswarm.packets import Psi
+from lmswarm.planner import (
+    best_response,
+    candidate_plans,
+    information_objective,
+    joint_optimum,
+    random_action,
+)
+from lmswarm.seeker import Measurement, SeekerModel
+
+
+class AgentCore:
+    """One agent: belief, state, planner. ``order`` is the swarm's coordination order of ids."""
+
+    def __init__(
+        self,
+        agent_id: int,
+        scenario: Scenario,
+        s0: np.ndarray,
+        seed: int,
+        order: Sequence[int],
+        run: int = 0,
+        initial_states: dict[int, np.ndarray] | None = None,
+    ):
+        self.id = int(agent_id)
+        self.sc = scenario
+        self.order = [int(i) for i in order]
+        self.model = SeekerModel(scenario.seeker, scenario.quantizer, scenario.prior)
+        fl_rng = streams.generator(seed, run, streams.AGENT, self.id, streams.FILTER)
+        self.pf = ParticleFilter(
+            self.model, scenario.filter, scenario.prior, scenario.dynamics.area, fl_rng
+        )
+        self.rng_plan = streams.generator(seed, run, streams.AGENT, self.id, streams.PLANNER)
+        self.s = np.asarray(s0, dtype=float).copy()
+        self.k = -1
+        self.outcome: int | None = None
+        self.plan: tuple[int, ...] = ()
+        self.plan_value = 0.0
+        self.decision_time = 0.0
+        self._action: int | None = None
+        self._seen: set[tuple[int, int]] = set()
+        self._pending: list[tuple[np.ndarray, int]] = []
+        self._current: dict[int, Psi] = {}  # peers' packets of this tick
+        self._last: dict[int, Psi] = {}  # latest packet of each peer
+        self._initial = {int(j): np.asarray(v, float) for j, v in (initial_states or {}).items()}
+        self.fused = 0
+        self.duplicates = 0
+
+    # -- events ------------------------------------------------------------------------------
+    def start_tick(self, k: int, z: Measurement | None) -> None:
+        self.k = int(k)
+        self._current = {}
+        self.plan = ()
+        if z is None:
+            self.outcome = None
+        else:
+            self.outcome = self.model.quantize(z, float(self.s[2]))
+            self._seen.add((self.id, self.k))
+            self._pending.append((self.s[:3].copy(), self.outcome))
+
+    def receive(self, psi: Psi) -> None:
+        if psi.sender == self.id:
+            return
+        key = (psi.sender, psi.tick)
+        if key in self._seen:
+            self.duplicates += 1
+            return
+        self._seen.add(key)
+        if psi.outcome is not None:
+            self._pending.append((np.asarray(psi.state[:3], dtype=float), int(psi.outcome)))
+        last = self._last.get(psi.sender)
+        if last is None or psi.tick > last.tick:
+            self._last[psi.sender] = psi
+        if psi.tick == self.k:
+            self._current[psi.sender] = psi
+
+    def decide(self) -> Psi:
+        """Plan from s_k and return this tick's packet; the first action is flown at end_tick."""
+        self._fuse()
+        t0 = time.perf_counter()
+        p = self.sc.planner
+        if p.method == "random":
+            self.plan = (random_action(self.s, self.sc.dynamics, self.rng_plan),)
+        else:
+            self.plan = self._plan_information()
+        self.decision_time = time.perf_counter() - t0
+        self._action = self.plan[0]
+        return self._packet()
+
+    def report(self) -> Psi:
+        """Final-tick packet: the last measurement and state, no plan."""
+        self._fuse()
+        self.plan = ()
+        self._action = None
+        return self._packet()
+
+    def end_tick(self) -> None:
+        self._fuse()
+        if self._action is not None:
+            self.s = step(self.s, self._action, self.sc.dynamics)
+            self._action = None
+
+    # -- estimates -----------------------------------------------------------------------------
+    def estimate(self) -> tuple[np.ndarray, np.ndarray]:
+        """Weighted mean position ``(2,)`` and covariance ``(2, 2)`` of this agent's belief."""
+        return self.pf.mean(), self.pf.cov()
+
+    # -- internals -----------------------------------------------------------------------------
+    def _packet(self) -> Psi:
+        return Psi(self.id, self.k, self.outcome, tuple(float(v) for v in self.s), self.plan)
+
+    def _fuse(self) -> None:
+        if not self._pending:
+            return
+        poses = np.array([p for p, _ in self._pending])
+        outcomes = np.array([o for _, o in self._pending], dtype=np.int64)
+        self._pending = []
+        self.pf.update(poses, outcomes)  # eq. 19 over every measurement that arrived
+        self.fused += outcomes.size
+
+    def _belief_for_planning(self) -> tuple[np.ndarray, np.ndarray]:
+        n = self.sc.planner.plan_particles
+        if n >= self.pf.N:
+            return self.pf.X, self.pf.W
+        return self.pf.sample(n, self.rng_plan), np.full(n, 1.0 / n)
+
+    def _plan_information(self) -> tuple[int, ...]:
+        p, dyn = self.sc.planner, self.sc.dynamics
+        X, W = self._belief_for_planning()
+        objective = information_objective(self.model, X, W, p, self.rng_plan)
+        if p.coordination == "joint":
+            ids = self.order
+            cands = [candidate_plans(self._state_of(j), p.horizon, dyn) for j in ids]
+            choice = joint_optimum(objective, cands, p.joint_max_candidates)
+            mine = ids.index(self.id)
+            return tuple(int(a) for a in cands[mine][0][choice[mine]])
+        A, states = candidate_plans(self.s, p.horizon, dyn)
+        fixed = self._fixed_poses() if p.coordination == "sequential" else np.empty((0, 3))
+        c, values = best_response(objective, fixed, A, states)
+        self.plan_value = float(values[c])
+        return tuple(int(a) for a in A[c])
+
+    def _fixed_poses(self) -> np.ndarray:
+        """Poses of the plans broadcast this tick by the agents before this one (eq. 14)."""
+        mine = self.order.index(self.id)
+        poses = [np.empty((0, 3))]
+        for j in self.order[:mine]:
+            psi = self._current.get(j)
+            if psi is not None and psi.plan:
+                poses.append(
+                    rollout(np.asarray(psi.state), np.array([psi.plan]), self.sc.dynamics)[0, :, :3]
+                )
+        return np.concatenate(poses)
+
+    def _state_of(self, j: int) -> np.ndarray:
+        """Agent j's state at this tick: its own, its packet's, or predicted along its plan."""
+        if j == self.id:
+            return self.s
+        psi = self._current.get(j) or self._last.get(j)
+        if psi is None:
+            return self._initial[j]
+        s = np.asarray(psi.state, dtype=float)
+        for t in range(self.k - psi.tick):
+            s = step(s, psi.plan[t] if t < len(psi.plan) else 0, self.sc.dynamics)
+        return s

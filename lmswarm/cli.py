@@ -1,0 +1,202 @@
+"""Command line: ``lmswarm simulate`` and ``lmswarm montecarlo``.
+
+Commands are thin: parse, build a scenario, call one function of the core, print.
+User mistakes (bad options, bad scenario files) end in one line on stderr and exit code 2.
+"""
+
+from __future__ import annotations
+
+import os
+
+# One BLAS thread per process: runs are parallelized by process, and the matrices are small.
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
+
+import argparse  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from lmswarm.config import METHODS, ConfigError, Scenario, load_scenario  # noqa: E402
+
+
+def _scenario_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", metavar="FILE", help="TOML scenario (default: the paper's)")
+    p.add_argument("--seed", type=int, default=0, help="root seed (default 0)")
+    p.add_argument("--method", choices=METHODS, help="planning method (default: proposed)")
+    p.add_argument(
+        "--coordination",
+        choices=("sequential", "independent", "joint"),
+        help="coordination mode of the proposed method (default: sequential)",
+    )
+    p.add_argument("--particles", type=int, metavar="N", help="particles per agent")
+    p.add_argument("--agents", type=int, metavar="N", help="number of agents")
+    p.add_argument("--steps", type=int, metavar="K", help="number of steps")
+    p.add_argument("--horizon", type=int, metavar="T", help="planning horizon")
+    p.add_argument("--fov", type=float, metavar="DEG", help="seeker half field of view, degrees")
+    p.add_argument("--bits", type=int, metavar="K", help="quantizer bits per component")
+    p.add_argument("--out", metavar="DIR", help="write results into DIR")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+
+
+def build_scenario(a: argparse.Namespace) -> Scenario:
+    sc = load_scenario(a.scenario)
+    over: dict[str, dict] = {}
+
+    def put(section: str, key: str, value) -> None:
+        if value is not None:
+            over.setdefault(section, {})[key] = value
+
+    put("planner", "method", a.method)
+    put("planner", "coordination", a.coordination)
+    put("planner", "horizon", a.horizon)
+    put("filter", "particles", a.particles)
+    put("scenario", "agents", a.agents)
+    put("scenario", "n_steps", a.steps)
+    put("seeker", "fov_deg", a.fov)
+    put("quantizer", "bits", a.bits)
+    return sc.replace(**over) if over else sc
+
+
+def _fmt_summary(d: dict) -> str:
+    return (
+        f"final RMSE {d['rmse']:.2f} units   entropy {d['entropy']:.3f} nat   "
+        f"sqrt(CRB) {d['crb_sqrt']:.2f}   efficiency {d['efficiency']:.2f}   "
+        f"decision {d['decision_ms_median']:.1f} ms (median)   wall {d['wall_s']:.1f} s"
+    )
+
+
+def cmd_simulate(a: argparse.Namespace) -> int:
+    from lmswarm.montecarlo import write_json
+    from lmswarm.simulator import simulate
+
+    sc = build_scenario(a)
+    p = sc.planner
+    label = p.method + (f"/{p.coordination}" if p.method == "proposed" else "")
+    n = sc.scenario.agents
+    print(
+        f"lmswarm simulate: {n} agents, {sc.scenario.n_steps} steps, {label}, "
+        f"{sc.filter.particles} particles, T={p.horizon}, K={sc.quantizer.bits} bits, "
+        f"seed {a.seed}"
+    )
+    from lmswarm.montecarlo import Progress
+
+    bar = Progress(sc.scenario.n_steps + 1, label="ticks", quiet=a.quiet)
+    res = simulate(sc, a.seed, progress=lambda k, K: bar.update())
+    s = res.summary()
+    print(_fmt_summary(s))
+    if a.out:
+        out = Path(a.out)
+        out.mkdir(parents=True, exist_ok=True)
+        res.save(out / "result.npz")
+        summary = {
+            "runs": 1,
+            "rmse_mean": s["rmse"],
+            "rmse_sd": 0.0,
+            "entropy_mean": s["entropy"],
+            "entropy_sd": 0.0,
+            "crb_sqrt_mean": s["crb_sqrt"],
+            "efficiency": s["efficiency"],
+            "wall_s": s["wall_s"],
+            "method": p.method,
+            "coordination": p.coordination,
+            "particles": sc.filter.particles,
+            "scenario_digest": sc.digest(),
+            **s,
+        }
+        write_json(out / "summary.json", summary)
+        written = ["result.npz", "summary.json"]
+        if a.plot:
+            from lmswarm.plots import fig2
+
+            fig2(res, out / "fig2.png")
+            written.append("fig2.png")
+        print(f"wrote {', '.join(str(out / w) for w in written)}")
+    elif a.plot:
+        print("note: --plot needs --out DIR to write the figure", file=sys.stderr)
+    return 0
+
+
+def cmd_montecarlo(a: argparse.Namespace) -> int:
+    from lmswarm.montecarlo import PAPER_TABLE2, run_montecarlo
+
+    sc = build_scenario(a)
+    if a.runs < 1:
+        raise ConfigError("--runs must be >= 1")
+    if a.jobs < 1:
+        raise ConfigError("--jobs must be >= 1")
+    out = Path(a.out or "results/montecarlo")
+    p = sc.planner
+    print(
+        f"lmswarm montecarlo: {a.runs} runs, {p.method}, {sc.filter.particles} particles, "
+        f"{a.jobs} jobs, seed {a.seed} -> {out}"
+    )
+    t0 = time.monotonic()
+    try:
+        s = run_montecarlo(sc, a.runs, a.seed, a.jobs, out, quiet=a.quiet)
+    except KeyboardInterrupt:
+        print(
+            f"\ninterrupted: finished runs are saved in {out / 'runs'}; "
+            "run the same command again to resume",
+            file=sys.stderr,
+        )
+        return 130
+    print()
+    print(
+        f"{'':24s}{'entropy mean':>14s}{'entropy sd':>12s}{'RMSE mean':>12s}{'RMSE sd':>10s}"
+        f"{'sqrt(CRB)':>11s}{'efficiency':>12s}"
+    )
+    print(
+        f"{'lmswarm ' + p.method:24s}{s['entropy_mean']:14.4f}{s['entropy_sd']:12.4f}"
+        f"{s['rmse_mean']:12.2f}{s['rmse_sd']:10.2f}{s['crb_sqrt_mean']:11.2f}"
+        f"{s['efficiency']:12.2f}"
+    )
+    if p.method in PAPER_TABLE2:
+        e, es, r, rs = PAPER_TABLE2[p.method]
+        print(f"{'paper ' + p.method:24s}{e:14.4f}{es:12.4f}{r:12.2f}{rs:10.2f}")
+    print(
+        f"{s['runs']} runs in {time.monotonic() - t0:.0f} s; decision "
+        f"{s['decision_ms_median']:.1f} ms median; wrote {out}/summary.json, runs.csv, "
+        "curves.npz, fig3.png"
+    )
+    return 0
+
+
+def make_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="lmswarm",
+        description="Cooperative emitter localization by a patrolling swarm (simulator).",
+    )
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    p = sub.add_parser("simulate", help="one seeded run of a scenario")
+    _scenario_args(p)
+    p.add_argument("--plot", action="store_true", help="write fig2.png (routes, particles)")
+    p.set_defaults(func=cmd_simulate)
+    p = sub.add_parser("montecarlo", help="many seeded runs, resumable; Table 2 row")
+    _scenario_args(p)
+    p.add_argument("--runs", type=int, default=100, help="number of runs (default 100)")
+    p.add_argument(
+        "--jobs",
+        type=int,
+        default=os.cpu_count() or 1,
+        help="worker processes (default: all cores)",
+    )
+    p.set_defaults(func=cmd_montecarlo)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = make_parser()
+    a = ap.parse_args(argv)
+    try:
+        return a.func(a)
+    except ConfigError as e:
+        print(f"lmswarm: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("\nlmswarm: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

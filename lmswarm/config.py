@@ -1,0 +1,392 @@
+"""Scenario configuration: frozen dataclasses with validation, and the TOML form.
+
+Paper values (section 5.1, read as `READING.md` says) are the defaults, so
+``Scenario()`` *is* the paper scenario. A TOML scenario file has one table per
+section (``[scenario]``, ``[dynamics]``, ``[seeker]``, ``[quantizer]``,
+``[prior]``, ``[filter]``, ``[planner]``); unknown keys and out-of-range values
+raise :class:`ConfigError` naming the key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+
+class ConfigError(ValueError):
+    """A scenario value or file is invalid (the user's mistake, reported in one line)."""
+
+
+def _check(cond: bool, msg: str) -> None:
+    if not cond:
+        raise ConfigError(msg)
+
+
+@dataclass(frozen=True, slots=True)
+class DynamicsConfig:
+    """Agent kinematics and fuel (eq. 2, fuel as `READING.md` reads it)."""
+
+    v: float = 30.0  # speed, units per step
+    dt: float = 1.0
+    omega_deg: float = 15.0  # max yaw change per step, degrees
+    fuel0: float = 200.0  # gamma_0
+    c: float = 1.0  # fuel per unit time of flight
+    d: float = -1.0  # fuel per unit time of a full turn (sign ignored: |d| is charged)
+    area: float = 1000.0  # agents and emitter live in [-area, area]^2
+
+    def __post_init__(self) -> None:
+        _check(self.v > 0, "dynamics.v must be > 0")
+        _check(self.dt > 0, "dynamics.dt must be > 0")
+        _check(0 < self.omega_deg < 180, "dynamics.omega_deg must be in (0, 180)")
+        _check(self.fuel0 > 0, "dynamics.fuel0 must be > 0")
+        _check(self.c >= 0, "dynamics.c must be >= 0")
+        _check(self.area > 0, "dynamics.area must be > 0")
+        _check(
+            self.turn_radius * 2 < 2 * self.area,
+            "dynamics: turn radius v/(2 sin(omega/2)) must fit in the area",
+        )
+
+    @property
+    def omega(self) -> float:
+        """Yaw rate w in radians per step."""
+        return math.radians(self.omega_deg)
+
+    @property
+    def turn_radius(self) -> float:
+        """Radius of the circle through the vertices of a constant-turn path."""
+        return self.v * self.dt / (2.0 * math.sin(self.omega * self.dt / 2.0))
+
+
+@dataclass(frozen=True, slots=True)
+class SeekerConfig:
+    """Passive seeker (eqs. 4-8)."""
+
+    mu: float = 66.8  # eq. 4 gain (sign fixed, READING.md)
+    range_max: float = 600.0  # eq. 5 sensitivity
+    sigma_rss: float = 3.0  # tau ~ N(0, sigma_rss^2)
+    xi: float = 0.3  # eq. 7 weight of the Student-t component
+    t_df: float = 5.0
+    t_scale: float = 1.0  # radians
+    gauss_sd: float = math.pi / math.sqrt(12.0)  # N(0, pi^2/12)
+    fov_deg: float = 60.0  # half-angle; 180 means no limit
+    beyond_range: str = "silent"  # "silent" (default) or "noise" (eq. 4 read literally)
+
+    def __post_init__(self) -> None:
+        _check(self.mu > 0, "seeker.mu must be > 0")
+        _check(self.range_max > 0, "seeker.range_max must be > 0")
+        _check(self.sigma_rss > 0, "seeker.sigma_rss must be > 0")
+        _check(0 <= self.xi <= 1, "seeker.xi must be in [0, 1]")
+        _check(self.t_df > 0, "seeker.t_df must be > 0")
+        _check(self.t_scale > 0, "seeker.t_scale must be > 0")
+        _check(self.gauss_sd > 0, "seeker.gauss_sd must be > 0")
+        _check(0 < self.fov_deg <= 180, "seeker.fov_deg must be in (0, 180]")
+        _check(
+            self.beyond_range in ("silent", "noise"),
+            f"seeker.beyond_range must be 'silent' or 'noise', not {self.beyond_range!r}",
+        )
+
+    @property
+    def fov(self) -> float:
+        return math.radians(self.fov_deg)
+
+
+@dataclass(frozen=True, slots=True)
+class QuantizerConfig:
+    """K-bit quantizer per component (eqs. 20-21)."""
+
+    bits: int = 4
+
+    def __post_init__(self) -> None:
+        _check(isinstance(self.bits, int) and 1 <= self.bits <= 8, "quantizer.bits must be 1..8")
+
+    @property
+    def levels(self) -> int:
+        return 2**self.bits
+
+
+@dataclass(frozen=True, slots=True)
+class PriorConfig:
+    """Prior on r = [x_T, y_T, alpha]: uniform position over the area, log-uniform alpha."""
+
+    alpha_min: float = 5.0
+    alpha_max: float = 100.0
+
+    def __post_init__(self) -> None:
+        _check(self.alpha_min > 0, "prior.alpha_min must be > 0")
+        _check(self.alpha_max > self.alpha_min, "prior.alpha_max must be > prior.alpha_min")
+
+
+@dataclass(frozen=True, slots=True)
+class FilterConfig:
+    """Particle filter (eqs. 17-19) with resample-move rejuvenation."""
+
+    particles: int = 1000
+    resampler: str = "systematic"
+    ess_threshold: float = 0.5  # resample when ESS < ess_threshold * N
+    tempering: bool = True  # split a collapsing update into ESS-controlled stages
+    moves: int = 3  # Metropolis-Hastings rejuvenation sweeps after each resampling
+    bandwidth: float = 0.0  # proposal scale in cloud sd; 0 = adaptive from (4/(5N))^(1/7)
+    lik_floor: float = 1e-12  # floor on a measurement's probability (outlier guard)
+
+    def __post_init__(self) -> None:
+        _check(
+            isinstance(self.particles, int) and 10 <= self.particles <= 1_000_000,
+            "filter.particles must be an integer in [10, 1000000]",
+        )
+        _check(0 < self.ess_threshold <= 1, "filter.ess_threshold must be in (0, 1]")
+        _check(isinstance(self.moves, int) and self.moves >= 0, "filter.moves must be >= 0")
+        _check(self.bandwidth >= 0, "filter.bandwidth must be >= 0")
+        _check(0 <= self.lik_floor < 1e-3, "filter.lik_floor must be in [0, 1e-3)")
+        from lmswarm.resampling import RESAMPLERS
+
+        _check(
+            self.resampler in RESAMPLERS,
+            f"filter.resampler must be one of {sorted(RESAMPLERS)}, not {self.resampler!r}",
+        )
+
+
+METHODS = ("proposed", "random")
+COORDINATION = ("sequential", "independent", "joint")
+ESTIMATORS = ("rb", "exact")
+
+
+@dataclass(frozen=True, slots=True)
+class PlannerConfig:
+    """Receding-horizon planner (eqs. 9-15)."""
+
+    method: str = "proposed"
+    coordination: str = "sequential"
+    horizon: int = 3  # T
+    estimator: str = "rb"  # Rao-Blackwellized MI ("exact" only for tiny problems)
+    mi_samples: int = 16  # conditioning samples of the RB estimator
+    plan_particles: int = 200  # particles subsampled from the belief for planning
+    joint_max_candidates: int = 20_000
+
+    def __post_init__(self) -> None:
+        _check(
+            self.method in METHODS,
+            f"planner.method must be one of {list(METHODS)}, not {self.method!r}",
+        )
+        _check(
+            self.coordination in COORDINATION,
+            f"planner.coordination must be one of {list(COORDINATION)}, not {self.coordination!r}",
+        )
+        _check(
+            self.estimator in ESTIMATORS,
+            f"planner.estimator must be one of {list(ESTIMATORS)}, not {self.estimator!r}",
+        )
+        _check(
+            isinstance(self.horizon, int) and 1 <= self.horizon <= 6, "planner.horizon must be 1..6"
+        )
+        _check(
+            isinstance(self.mi_samples, int) and self.mi_samples >= 1,
+            "planner.mi_samples must be >= 1",
+        )
+        _check(
+            isinstance(self.plan_particles, int) and self.plan_particles >= 10,
+            "planner.plan_particles must be >= 10",
+        )
+
+
+def _default_starts() -> tuple[tuple[float, float], ...]:
+    return ((-500.0, -480.0), (-600.0, -600.0), (-500.0, -720.0), (-400.0, -600.0))
+
+
+@dataclass(frozen=True, slots=True)
+class ScenarioConfig:
+    """The mission: swarm, emitter, duration."""
+
+    n_steps: int = 100
+    target: tuple[float, float] = (300.0, 300.0)
+    alpha: float = 22.3
+    starts: tuple[tuple[float, float], ...] = field(default_factory=_default_starts)
+    yaw0: tuple[float, ...] = ()  # empty: each agent's yaw ~ U(0, 2 pi) from the run's seed
+    agents: int = 4  # use the first `agents` starts; more agents get starts on a ring
+
+    def __post_init__(self) -> None:
+        _check(
+            isinstance(self.n_steps, int) and 1 <= self.n_steps <= 100_000,
+            "scenario.n_steps must be 1..100000",
+        )
+        _check(len(self.target) == 2, "scenario.target must be [x, y]")
+        _check(self.alpha > 0, "scenario.alpha must be > 0")
+        _check(
+            isinstance(self.agents, int) and 1 <= self.agents <= 64, "scenario.agents must be 1..64"
+        )
+        _check(len(self.starts) >= 1, "scenario.starts must list at least one [x, y]")
+        for s in self.starts:
+            _check(len(s) == 2, "scenario.starts entries must be [x, y]")
+        _check(
+            not self.yaw0 or len(self.yaw0) >= self.agents,
+            "scenario.yaw0 must be empty or give one yaw (radians) per agent",
+        )
+
+
+SECTIONS = {
+    "scenario": ScenarioConfig,
+    "dynamics": DynamicsConfig,
+    "seeker": SeekerConfig,
+    "quantizer": QuantizerConfig,
+    "prior": PriorConfig,
+    "filter": FilterConfig,
+    "planner": PlannerConfig,
+}
+
+
+@dataclass(frozen=True, slots=True)
+class Scenario:
+    """Everything a run needs besides its seed."""
+
+    scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
+    dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
+    seeker: SeekerConfig = field(default_factory=SeekerConfig)
+    quantizer: QuantizerConfig = field(default_factory=QuantizerConfig)
+    prior: PriorConfig = field(default_factory=PriorConfig)
+    filter: FilterConfig = field(default_factory=FilterConfig)
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+
+    def __post_init__(self) -> None:
+        a = self.dynamics.area
+        tx, ty = self.scenario.target
+        _check(abs(tx) <= a and abs(ty) <= a, "scenario.target must lie inside the area")
+        for x, y in self.agent_starts():
+            _check(abs(x) < a and abs(y) < a, "scenario.starts must lie inside the area")
+        _check(
+            self.prior.alpha_min <= self.scenario.alpha <= self.prior.alpha_max,
+            "scenario.alpha must lie inside [prior.alpha_min, prior.alpha_max]",
+        )
+
+    # -- derived ---------------------------------------------------------------------------
+    def agent_starts(self) -> list[tuple[float, float]]:
+        """Start positions of the agents: the listed ones, then a ring around their mean."""
+        sc = self.scenario
+        starts = [tuple(map(float, s)) for s in sc.starts[: sc.agents]]
+        if len(starts) < sc.agents:
+            cx = sum(s[0] for s in sc.starts) / len(sc.starts)
+            cy = sum(s[1] for s in sc.starts) / len(sc.starts)
+            extra = sc.agents - len(starts)
+            rad = 150.0
+            for j in range(extra):
+                th = 2 * math.pi * j / extra
+                starts.append((cx + rad * math.cos(th), cy + rad * math.sin(th)))
+        return starts
+
+    def replace(self, **sections: dict[str, Any]) -> Scenario:
+        """A copy with some values changed: ``s.replace(filter={"particles": 200})``."""
+        kw = {}
+        for name, values in sections.items():
+            if name not in SECTIONS:
+                raise ConfigError(f"unknown section [{name}]; valid: {', '.join(SECTIONS)}")
+            kw[name] = _build(SECTIONS[name], values, name, base=getattr(self, name))
+        return dataclasses.replace(self, **kw)
+
+    def to_dict(self) -> dict[str, dict[str, Any]]:
+        return {name: dataclasses.asdict(getattr(self, name)) for name in SECTIONS}
+
+    def digest(self) -> str:
+        """Stable short hash of every value (keys results to the scenario that made them)."""
+        blob = json.dumps(self.to_dict(), sort_keys=True, default=list).encode()
+        return hashlib.sha256(blob).hexdigest()[:16]
+
+    # -- file form -------------------------------------------------------------------------
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], source: str = "scenario") -> Scenario:
+        if not isinstance(data, dict):
+            raise ConfigError(f"{source}: expected tables of keys")
+        kw = {}
+        for name, values in data.items():
+            if name not in SECTIONS:
+                raise ConfigError(
+                    f"{source}: unknown section [{name}]; valid sections: {', '.join(SECTIONS)}"
+                )
+            if not isinstance(values, dict):
+                raise ConfigError(f"{source}: [{name}] must be a table")
+            kw[name] = _build(SECTIONS[name], values, name, source=source)
+        try:
+            return cls(**kw)
+        except ConfigError as e:
+            raise ConfigError(f"{source}: {e}") from None
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> Scenario:
+        p = Path(path)
+        try:
+            text = p.read_text(encoding="utf-8")
+        except OSError as e:
+            raise ConfigError(f"cannot read scenario file {p}: {e.strerror}") from None
+        except UnicodeDecodeError:
+            raise ConfigError(f"{p}: not a text (UTF-8) file") from None
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as e:
+            raise ConfigError(f"{p}: not valid TOML: {e}") from None
+        return cls.from_dict(data, source=str(p))
+
+
+def _coerce(value: Any, default: Any, key: str) -> Any:
+    """Coerce a TOML value to the type of the field's default, or raise naming the key."""
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key} must be true or false")
+        return value
+    if isinstance(default, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{key} must be an integer")
+        return value
+    if isinstance(default, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{key} must be a number")
+        if not math.isfinite(value):
+            raise ConfigError(f"{key} must be a finite number")
+        return float(value)
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise ConfigError(f"{key} must be a string")
+        return value
+    if isinstance(default, tuple):
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{key} must be an array")
+        pairs = bool(default) and isinstance(default[0], tuple)  # e.g. starts = [[x, y], ...]
+        out = []
+        for v in value:
+            nested = isinstance(v, (list, tuple))
+            if nested != pairs:
+                raise ConfigError(f"{key} must hold {'[x, y] pairs' if pairs else 'numbers'}")
+            items = v if nested else [v]
+            if not all(
+                isinstance(t, (int, float)) and not isinstance(t, bool) and math.isfinite(t)
+                for t in items
+            ):
+                raise ConfigError(f"{key} must hold finite numbers")
+            out.append(tuple(float(t) for t in v) if nested else float(v))
+        return tuple(out)
+    return value
+
+
+def _build(
+    klass: type, values: dict[str, Any], section: str, base: Any = None, source: str = ""
+) -> Any:
+    names = {f.name: f for f in fields(klass)}
+    current = base if base is not None else klass()
+    kw = {}
+    for key, value in values.items():
+        if key not in names:
+            pre = f"{source}: " if source else ""
+            raise ConfigError(f"{pre}unknown key {section}.{key}; valid keys: {', '.join(names)}")
+        kw[key] = _coerce(value, getattr(current, key), f"{section}.{key}")
+    try:
+        return dataclasses.replace(current, **kw)
+    except ConfigError as e:
+        pre = f"{source}: " if source else ""
+        raise ConfigError(f"{pre}{e}") from None
+
+
+def load_scenario(path: str | Path | None) -> Scenario:
+    """The paper scenario, or the one in ``path``."""
+    return Scenario() if path is None else Scenario.from_toml(path)

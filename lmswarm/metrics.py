@@ -1,0 +1,65 @@
+"""Run metrics: swarm RMSE and entropy, and the Cramér-Rao bound of the realized run.
+
+* error of a run at a step: root mean square over agents of each agent's weighted-mean
+  position error; entropy: mean over agents of the Gaussian-fit position entropy;
+* CRB: Fisher information of the *quantized* seeker model about r = [x, y, alpha], detections
+  and non-detections both, summed over every measurement the swarm took, evaluated at the
+  true emitter: J = sum_m sum_o (d p_o)(d p_o)^T / p_o. The position bound is the (x, y) block
+  of J^-1 (alpha is a nuisance); sqrt(CRB) = sqrt(trace) bounds the RMS position error of an
+  unbiased estimator. The rss model switches off at range_max (``beyond_range="silent"``), a
+  jump the Fisher information does not see, so an estimator can sit slightly below it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from lmswarm.seeker import SeekerModel
+
+_LOG_2PIE = math.log(2 * math.pi * math.e)
+
+
+def swarm_rmse(est: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """RMS over agents of the position error, for ``est : (..., n_agents, 2)``: ``(...)``."""
+    return np.sqrt(np.mean(np.sum((est - np.asarray(target)[:2]) ** 2, axis=-1), axis=-1))
+
+
+def gaussian_entropy(cov: np.ndarray) -> np.ndarray:
+    """0.5 ln((2 pi e)^2 det Sigma) for ``cov : (..., 2, 2)``."""
+    det = np.maximum(np.linalg.det(cov), 1e-300)
+    return 0.5 * (2 * _LOG_2PIE + np.log(det))
+
+
+def fisher_information(model: SeekerModel, r: np.ndarray, poses: np.ndarray) -> np.ndarray:
+    """Fisher information of each quantized measurement about r: ``(M, 3, 3)``.
+
+    Derivatives of the outcome probabilities by central differences (steps 1e-3 units in x, y
+    and 1e-5 relative in alpha).
+    """
+    poses = np.atleast_2d(np.asarray(poses, dtype=float))
+    r = np.asarray(r, dtype=float)
+    steps = np.array([1e-3, 1e-3, 1e-5 * r[2]])
+    Rs = np.repeat(r[None], 7, axis=0)
+    for k in range(3):
+        Rs[1 + 2 * k, k] += steps[k]
+        Rs[2 + 2 * k, k] -= steps[k]
+    P = model.outcome_probs(Rs, poses)  # (M, 7, O)
+    p0 = P[:, 0]
+    dP = np.stack([(P[:, 1 + 2 * k] - P[:, 2 + 2 * k]) / (2 * steps[k]) for k in range(3)], -1)
+    ok = p0 > 1e-14
+    inv = np.where(ok, 1.0 / np.where(ok, p0, 1.0), 0.0)
+    return np.einsum("mo,moi,moj->mij", inv, dP, dP)
+
+
+def crb_sqrt(J: np.ndarray) -> np.ndarray:
+    """sqrt(trace of the position block of J^-1) for ``J : (..., 3, 3)``; inf where singular."""
+    J = np.asarray(J, dtype=float)
+    out = np.full(J.shape[:-2], np.inf)
+    flat_J, flat_o = J.reshape(-1, 3, 3), out.reshape(-1)
+    for n, Jn in enumerate(flat_J):
+        if np.linalg.cond(Jn) < 1e12:
+            C = np.linalg.inv(Jn)
+            flat_o[n] = math.sqrt(max(C[0, 0] + C[1, 1], 0.0))
+    return out

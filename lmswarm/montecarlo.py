@@ -1,0 +1,262 @@
+"""Monte Carlo over seeded runs: parallel, resumable, tidy outputs.
+
+Run r of a study with seed s uses the streams ``SeedSequence(s, spawn_key=(r, ...))``, so its
+result does not depend on ``jobs`` or on which runs were done before an interruption. Each
+finished run is written at once (atomically) to ``OUT/runs/run_XXXX.npz``; a later call with
+the same scenario, seed and output folder skips the runs already there.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import sys
+import time
+from collections.abc import Callable
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lmswarm.config import Scenario
+from lmswarm.simulator import simulate
+
+#: Table 2 of the paper (100 runs, end of simulation): entropy mean, sd; RMSE mean, sd
+PAPER_TABLE2 = {
+    "random": (14.7725, 0.1237, 557.5756, 56.7275),
+    "coverage": (13.4732, 1.0593, 292.5080, 181.2276),
+    "iekf": (14.7810, 0.1383, 555.8947, 54.0263),
+    "proposed": (12.4540, 0.4812, 145.4161, 73.3486),
+}
+
+CURVES = ("rmse", "entropy_mean", "crb")
+
+
+@dataclass
+class RunRow:
+    """The final-step metrics of one run and its per-step curves."""
+
+    run: int
+    rmse: float
+    entropy: float
+    crb_sqrt: float
+    decision_ms: float
+    wall_s: float
+    curves: dict[str, np.ndarray]
+
+
+def _row_from_npz(path: Path) -> RunRow:
+    with np.load(path) as z:
+        ent = z["entropy"].mean(axis=1)
+        return RunRow(
+            run=int(z["run"]),
+            rmse=float(z["rmse"][-1]),
+            entropy=float(ent[-1]),
+            crb_sqrt=float(z["crb"][-1]),
+            decision_ms=float(np.median(z["decision_s"]) * 1e3),
+            wall_s=float(z["wall_s"]),
+            curves={"rmse": z["rmse"].copy(), "entropy_mean": ent, "crb": z["crb"].copy()},
+        )
+
+
+def _worker(args: tuple[Scenario, int, int, str]) -> tuple[int, str]:
+    scenario, seed, run, path = args
+    res = simulate(scenario, seed, run)
+    res.save(path)
+    return run, path
+
+
+def _done_runs(folder: Path, digest: str, seed: int) -> dict[int, Path]:
+    done = {}
+    for p in sorted(folder.glob("run_*.npz")):
+        try:
+            with np.load(p) as z:
+                if str(z["digest"]) == digest and int(z["seed"]) == seed:
+                    done[int(z["run"])] = p
+        except (OSError, ValueError, KeyError, EOFError):
+            p.unlink(missing_ok=True)  # a torn file from a crash: redo that run
+    return done
+
+
+class Progress:
+    """A one-line progress bar on stderr with rate and time left."""
+
+    def __init__(self, total: int, done: int = 0, label: str = "runs", quiet: bool = False):
+        self.total, self.done, self.label, self.quiet = total, done, label, quiet
+        self.t0, self.start_done = time.monotonic(), done
+        self.tty = sys.stderr.isatty()
+        self._last = -1.0
+
+    def update(self, n: int = 1) -> None:
+        self.done += n
+        if self.quiet:
+            return
+        now = time.monotonic()
+        if not self.tty and self.done < self.total and now - self._last < 5.0:
+            return
+        self._last = now
+        new = self.done - self.start_done
+        el = now - self.t0
+        eta = el / new * (self.total - self.done) if new else float("nan")
+        w = 30
+        fill = int(w * self.done / max(self.total, 1))
+        bar = "#" * fill + "-" * (w - fill)
+        msg = (
+            f"[{bar}] {self.done}/{self.total} {self.label}  {el:6.0f}s elapsed"
+            f"  ~{_fmt_s(eta)} left"
+        )
+        end = "\r" if self.tty and self.done < self.total else "\n"
+        print(msg, end=end, file=sys.stderr, flush=True)
+
+
+def _fmt_s(s: float) -> str:
+    if not math.isfinite(s):
+        return "?"
+    return f"{s / 60:.1f} min" if s >= 90 else f"{s:.0f} s"
+
+
+def run_montecarlo(
+    scenario: Scenario,
+    runs: int,
+    seed: int,
+    jobs: int,
+    out: Path,
+    quiet: bool = False,
+    on_progress: Callable[[int, int], None] | None = None,
+) -> dict[str, Any]:
+    """Run (or resume) ``runs`` seeded missions into ``out``; returns the summary dict."""
+    t0 = time.monotonic()
+    folder = out / "runs"
+    folder.mkdir(parents=True, exist_ok=True)
+    digest = scenario.digest()
+    done = _done_runs(folder, digest, seed)
+    todo = [r for r in range(runs) if r not in done]
+    if done and not quiet:
+        print(f"resuming: {len(done)} of {runs} runs already in {folder}", file=sys.stderr)
+    bar = Progress(runs, runs - len(todo), quiet=quiet)
+    tasks = [(scenario, seed, r, str(folder / f"run_{r:04d}.npz")) for r in todo]
+    if jobs <= 1:
+        for t in tasks:
+            _worker(t)
+            bar.update()
+            if on_progress:
+                on_progress(bar.done, runs)
+    elif tasks:
+        os.environ.setdefault("OMP_NUM_THREADS", "1")
+        with ProcessPoolExecutor(max_workers=jobs) as ex:
+            pending = {ex.submit(_worker, t) for t in tasks}
+            try:
+                while pending:
+                    fin, pending = wait(pending, return_when=FIRST_COMPLETED)
+                    for f in fin:
+                        f.result()
+                        bar.update()
+                        if on_progress:
+                            on_progress(bar.done, runs)
+            except BaseException:
+                for f in pending:
+                    f.cancel()
+                raise
+    rows = [
+        _row_from_npz(p) for _, p in sorted(_done_runs(folder, digest, seed).items()) if _ < runs
+    ]
+    return write_outputs(scenario, rows, out, seed, time.monotonic() - t0)
+
+
+def _finite(v: Any) -> Any:
+    """JSON has no inf or nan: write them as null."""
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
+
+
+def write_json(path: Path, data: dict[str, Any]) -> None:
+    """Write ``data`` as strict JSON, atomically (non-finite floats become null)."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps({k: _finite(v) for k, v in data.items()}, indent=2) + "\n")
+    tmp.replace(path)
+
+
+def summarize(rows: list[RunRow]) -> dict[str, Any]:
+    rm = np.array([r.rmse for r in rows])
+    en = np.array([r.entropy for r in rows])
+    cr = np.array([r.crb_sqrt for r in rows])
+    fin = np.isfinite(cr)
+    crb_rms = float(np.sqrt(np.mean(cr[fin] ** 2))) if fin.any() else float("inf")
+
+    def sd(a: np.ndarray) -> float:
+        return float(np.std(a, ddof=1)) if a.size > 1 else 0.0
+
+    return {
+        "runs": len(rows),
+        "rmse_mean": float(rm.mean()),
+        "rmse_sd": sd(rm),
+        "rmse_rms": float(np.sqrt(np.mean(rm**2))),
+        "rmse_median": float(np.median(rm)),
+        "entropy_mean": float(en.mean()),
+        "entropy_sd": sd(en),
+        "crb_sqrt_mean": float(cr[fin].mean()) if fin.any() else float("inf"),
+        "efficiency": float(np.sqrt(np.mean(rm**2)) / crb_rms) if fin.any() else float("nan"),
+        "decision_ms_median": float(np.median([r.decision_ms for r in rows])),
+    }
+
+
+def write_outputs(
+    scenario: Scenario, rows: list[RunRow], out: Path, seed: int, wall_s: float
+) -> dict[str, Any]:
+    """Write runs.csv, curves.npz, summary.json and fig3.png; return the summary."""
+    summary = {
+        **summarize(rows),
+        "wall_s": wall_s,
+        "seed": seed,
+        "method": scenario.planner.method,
+        "coordination": scenario.planner.coordination,
+        "particles": scenario.filter.particles,
+        "scenario_digest": scenario.digest(),
+    }
+    with open(out / "runs.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["run", "rmse", "entropy", "crb_sqrt", "efficiency", "decision_ms", "wall_s"])
+        for r in rows:
+            eff = r.rmse / r.crb_sqrt if np.isfinite(r.crb_sqrt) else float("nan")
+            w.writerow(
+                [
+                    r.run,
+                    f"{r.rmse:.6g}",
+                    f"{r.entropy:.6g}",
+                    f"{r.crb_sqrt:.6g}",
+                    f"{eff:.4g}",
+                    f"{r.decision_ms:.4g}",
+                    f"{r.wall_s:.4g}",
+                ]
+            )
+    curves = {k: np.stack([r.curves[k] for r in rows]) for k in CURVES}
+    np.savez_compressed(out / "curves.npz", runs=np.array([r.run for r in rows]), **curves)
+    write_json(out / "summary.json", summary)
+    try:
+        from lmswarm.plots import fig3
+
+        method = scenario.planner.method
+        paper = (
+            {method: (PAPER_TABLE2[method][0], PAPER_TABLE2[method][2])}
+            if method in PAPER_TABLE2
+            else None
+        )
+        fig3(
+            {
+                method: {
+                    "entropy": curves["entropy_mean"],
+                    "rmse": curves["rmse"],
+                    "crb": curves["crb"],
+                }
+            },
+            out / "fig3.png",
+            paper_rows=paper,
+        )
+    except ImportError:  # plots are optional at this layer
+        pass
+    return summary

@@ -1,0 +1,26 @@
+"""The Psi packet of eq. 13: what an agent broadcasts each tick.
+
+``Psi = {quantized measurement z_k, state s_k, plan U_k}``. The measurement was taken at
+``state`` (its x, y and heading), so a receiver can evaluate its likelihood. The wire codec
+(msgpack, versioned, authenticated) comes with the netem layer.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True, slots=True)
+class Psi:
+    """One agent's broadcast for one tick.
+
+    sender : agent id; tick : k; outcome : quantized measurement at s_k (``None`` when the
+    agent took none this tick, e.g. at k = 0); state : s_k = (x, y, phi, gamma);
+    plan : the action indices it will fly from s_k (empty on the final report).
+    """
+
+    sender: int
+    tick: int
+    outcome: int | None
+    state: tuple[float, float, float, float]
+    plan: tuple[int, ...] = ()

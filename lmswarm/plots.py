@@ -1,0 +1,332 @@
+"""Figures of a run and of a Monte Carlo study, in the look of the paper's Figs. 2 and 3.
+
+* :func:`route_panel` draws one map: agent routes, one agent's final particle cloud coloured
+  by weight (and/or a 95 % covariance ellipse), the true emitter;
+* :func:`fig2` / :func:`fig2_panels` save one map of a :class:`~lmswarm.simulator.RunResult`
+  or one panel per method (Fig. 2 (a)-(d));
+* :func:`fig3` saves entropy and RMSE against step over many runs, with 10th-90th
+  percentile bands, the median sqrt(CRB) and, optionally, the paper's final values.
+
+Figures are built with the object-oriented API (:class:`matplotlib.figure.Figure`, rendered by
+Agg on save), not :mod:`matplotlib.pyplot`: importing this module changes no global backend,
+needs no display, and no figure stays registered after it is saved.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.patches import Ellipse
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.collections import PathCollection
+
+    from lmswarm.simulator import RunResult
+
+DPI = 120
+CHI2_2DOF_95 = -2.0 * math.log(0.05)  # 95 % quantile of chi-square with 2 degrees of freedom
+_MAX_AGENT_LABELS = 8  # more agents than this share one "routes" legend entry
+
+
+def _save(fig: Figure, path: str | Path) -> Path:
+    """Write ``fig`` as PNG to ``path`` (parents created) and drop its artists."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=DPI, format="png")
+    fig.clear()
+    return path
+
+
+def _fmt(x: float) -> str:
+    """A metric for a title: ``12.3``, or ``inf``/``nan`` as such."""
+    return f"{x:.1f}" if math.isfinite(x) else str(x)
+
+
+def covariance_ellipse(
+    mean: np.ndarray, cov: np.ndarray, level: float = CHI2_2DOF_95, **kwargs
+) -> Ellipse:
+    """The ellipse {p : (p - mean)^T cov^-1 (p - mean) = level} as a patch.
+
+    mean : (2,); cov : (2, 2) symmetric positive semi-definite; ``kwargs`` go to
+    :class:`~matplotlib.patches.Ellipse`.
+    """
+    cov = np.asarray(cov, dtype=float)
+    vals, vecs = np.linalg.eigh(0.5 * (cov + cov.T))
+    vals = np.clip(vals, 0.0, None)
+    width, height = 2.0 * np.sqrt(level * vals[::-1])  # major axis first
+    angle = math.degrees(math.atan2(vecs[1, 1], vecs[0, 1]))
+    return Ellipse(tuple(np.asarray(mean, dtype=float)[:2]), width, height, angle=angle, **kwargs)
+
+
+def route_panel(
+    ax: Axes,
+    states: np.ndarray,
+    particles: np.ndarray | None,
+    weights: np.ndarray | None,
+    target: np.ndarray,
+    area: float,
+    title: str = "",
+    ellipse: tuple[np.ndarray, np.ndarray] | None = None,
+    *,
+    agent: int = 0,
+    legend: bool = True,
+) -> PathCollection | None:
+    """Draw one map of a run on ``ax`` (the paper's Fig. 2 look); returns the particle scatter.
+
+    states : (K+1, n, 4) [x, y, phi, fuel] per tick and agent -- each route is a line with a
+    circle at its start and a triangle pointing along the final heading at its end;
+    particles : (n, N, 3) [x, y, alpha] per agent, or (N, 3) for one agent, or None;
+    weights : (n, N) or (N,) (None: uniform) -- agent ``agent``'s cloud is scattered with
+    colour = weight (viridis); target : (3,) or (2,) true emitter, a red star;
+    area : half-width, the limits are [-area, area]^2 with equal aspect;
+    ellipse : optional (mean (2,), cov (2, 2)) whose 95 % ellipse is drawn (e.g. a Kalman
+    filter's belief), with its mean as a cross.
+    The returned scatter (None without particles) can feed ``fig.colorbar``.
+    """
+    states = np.asarray(states, dtype=float)
+    if states.ndim == 2:  # one agent: (K+1, 4)
+        states = states[:, None, :]
+    n = states.shape[1]
+    colors = [f"C{(i + 1) % 10}" for i in range(n)]  # C0 is left for nothing in particular
+    sc = None
+    if particles is not None:
+        P = np.asarray(particles, dtype=float)
+        P = P[agent] if P.ndim == 3 else P
+        W = np.full(len(P), 1.0 / len(P)) if weights is None else np.asarray(weights, float)
+        W = W[agent] if W.ndim == 2 else W
+        order = np.argsort(W)  # heaviest particles drawn last, on top
+        sc = ax.scatter(
+            P[order, 0],
+            P[order, 1],
+            c=W[order],
+            cmap="viridis",
+            s=3,
+            linewidths=0,
+            alpha=0.8,
+            zorder=1,
+            label=f"particles (agent {agent})",
+        )
+        w_sum = W.sum()
+        if w_sum > 0 and np.all(np.isfinite(W)):
+            m = W @ P[:, :2] / w_sum
+            ax.plot(
+                m[0],
+                m[1],
+                "x",
+                color="k",
+                ms=7,
+                mew=1.5,
+                zorder=4,
+                label=f"estimate (agent {agent})",
+            )
+    if ellipse is not None:
+        mean, cov = ellipse
+        ax.add_patch(
+            covariance_ellipse(
+                mean, cov, fill=False, ec="tab:orange", lw=1.5, zorder=3, label="95% ellipse"
+            )
+        )
+        ax.plot(mean[0], mean[1], "+", color="tab:orange", ms=9, mew=1.5, zorder=4)
+    for i in range(n):
+        xy = states[:, i, :2]
+        label = f"agent {i}" if n <= _MAX_AGENT_LABELS else ("routes" if i == 0 else None)
+        ax.plot(xy[:, 0], xy[:, 1], "-", color=colors[i], lw=1.2, zorder=2, label=label)
+        ax.plot(xy[0, 0], xy[0, 1], "o", color=colors[i], ms=5, mec="k", mew=0.5, zorder=3)
+        heading = math.degrees(states[-1, i, 2]) - 90.0  # (3, 0, 0) is a triangle pointing up
+        ax.plot(
+            xy[-1, 0],
+            xy[-1, 1],
+            marker=(3, 0, heading),
+            color=colors[i],
+            ms=8,
+            mec="k",
+            mew=0.5,
+            ls="none",
+            zorder=3,
+        )
+    t = np.asarray(target, dtype=float)
+    ax.plot(t[0], t[1], "*", color="red", ms=14, mec="k", mew=0.6, zorder=5, label="emitter")
+    ax.set_xlim(-area, area)
+    ax.set_ylim(-area, area)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x")
+    ax.set_ylabel("y")
+    if title:
+        ax.set_title(title, fontsize="medium")
+    if legend:
+        ax.legend(loc="upper left", fontsize="x-small", framealpha=0.8, markerscale=0.8)
+    return sc
+
+
+def _result_panel(fig: Figure, ax: Axes, result: RunResult, title: str) -> None:
+    """route_panel of a RunResult on ``ax``, with a weight colorbar."""
+    sc = route_panel(
+        ax,
+        result.states,
+        result.particles,
+        result.weights,
+        result.target,
+        result.scenario.dynamics.area,
+        title=title,
+    )
+    if sc is not None:
+        cb = fig.colorbar(sc, ax=ax, shrink=0.8, pad=0.02)
+        cb.set_label("particle weight", fontsize="small")
+        cb.ax.tick_params(labelsize="x-small")
+        cb.formatter.set_powerlimits((-2, 2))
+        cb.update_ticks()
+
+
+def _run_title(result: RunResult, name: str | None = None) -> str:
+    """``method, seed s: RMSE r, sqrt(CRB) c`` of a run's last step."""
+    name = result.scenario.planner.method if name is None else name
+    return (
+        f"{name}, seed {result.seed}: RMSE {_fmt(float(result.rmse[-1]))}, "
+        f"√CRB {_fmt(float(result.crb[-1]))}"
+    )
+
+
+def fig2(result: RunResult, path: str | Path, title: str | None = None) -> Path:
+    """Save one map of ``result`` (routes, agent 0's final particles, emitter) as PNG.
+
+    The default title names the planner method, the seed, and the final RMSE and sqrt(CRB).
+    Returns ``path``.
+    """
+    fig = Figure(figsize=(6.4, 5.6), layout="constrained")
+    ax = fig.subplots()
+    _result_panel(fig, ax, result, _run_title(result) if title is None else title)
+    return _save(fig, path)
+
+
+def fig2_panels(results: Mapping[str, RunResult], path: str | Path) -> Path:
+    """Save one map per method, labelled (a), (b), ... (2 x 2 for four, as the paper's Fig. 2).
+
+    results : method name -> RunResult, drawn in the mapping's order. Returns ``path``.
+    """
+    if not results:
+        raise ValueError("fig2_panels needs at least one result")
+    m = len(results)
+    ncols = math.ceil(math.sqrt(m))
+    nrows = math.ceil(m / ncols)
+    fig = Figure(figsize=(5.6 * ncols, 5.0 * nrows), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(nrows, ncols, squeeze=False)).ravel()
+    for j, (ax, (name, res)) in enumerate(zip(axes, results.items(), strict=False)):
+        label = f"({chr(ord('a') + j)}) " if j < 26 else ""
+        _result_panel(fig, ax, res, label + _run_title(res, name))
+    for ax in axes[m:]:
+        ax.set_visible(False)
+    return _save(fig, path)
+
+
+def _band(
+    a: np.ndarray, positive: bool = False, center: str = "mean"
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-column centre and 10th/90th percentiles of ``a : (R, K+1)`` over finite values.
+
+    With ``positive`` only values > 0 count (for a log axis). Columns with no valid value give
+    NaN, without the warnings numpy's nan-functions emit.
+    """
+    a = np.atleast_2d(np.asarray(a, dtype=float))
+    ok = np.isfinite(a) & (a > 0) if positive else np.isfinite(a)
+    K1 = a.shape[1]
+    c, lo, hi = np.full(K1, np.nan), np.full(K1, np.nan), np.full(K1, np.nan)
+    for k in range(K1):
+        v = a[ok[:, k], k]
+        if v.size:
+            c[k] = v.mean() if center == "mean" else np.median(v)
+            lo[k], hi[k] = np.percentile(v, [10.0, 90.0])
+    return c, lo, hi
+
+
+def fig3(
+    curves: Mapping[str, Mapping[str, np.ndarray]],
+    path: str | Path,
+    paper_rows: Mapping[str, tuple[float, float]] | None = None,
+) -> Path:
+    """Save entropy and RMSE against step over runs, per method (the paper's Fig. 3), as PNG.
+
+    curves : method -> {"entropy": (R, K+1), "rmse": (R, K+1), optional "crb": (R, K+1)}
+    across R runs (entropy per run is the swarm's, e.g. ``RunResult.entropy.mean(axis=1)``);
+    left: mean entropy with a 10th-90th percentile band; right: mean RMSE (log scale) with
+    band, and the median sqrt(CRB) dashed (inf/NaN values ignored). Non-finite values, and
+    non-positive ones on the log axis, are left out.
+    paper_rows : optional method -> (entropy_mean, rmse_mean), the paper's final values, drawn
+    as dotted horizontal lines with a marker at the last step. Returns ``path``.
+    """
+    if not curves:
+        raise ValueError("fig3 needs at least one method's curves")
+    paper_rows = dict(paper_rows or {})
+    names = list(curves) + [m for m in paper_rows if m not in curves]
+    color = {m: f"C{j % 10}" for j, m in enumerate(names)}
+    fig = Figure(figsize=(11.0, 4.4), layout="constrained")
+    ax_h, ax_e = fig.subplots(1, 2)
+    k_last = 0
+    any_positive = False
+    for name, c in curves.items():
+        for key, ax, positive in (("entropy", ax_h, False), ("rmse", ax_e, True)):
+            if key not in c:
+                continue
+            mid, lo, hi = _band(c[key], positive=positive)
+            steps = np.arange(len(mid))
+            k_last = max(k_last, len(mid) - 1)
+            if np.isfinite(mid).any():
+                any_positive |= positive
+                R = np.atleast_2d(c[key]).shape[0]
+                ax.plot(steps, mid, "-", color=color[name], lw=1.5, label=f"{name} (R={R})")
+                ax.fill_between(
+                    steps,
+                    lo,
+                    hi,
+                    where=np.isfinite(lo) & np.isfinite(hi),
+                    color=color[name],
+                    alpha=0.2,
+                    lw=0,
+                )
+        if "crb" in c:
+            med, _, _ = _band(c["crb"], positive=True, center="median")
+            if np.isfinite(med).any():
+                any_positive = True
+                ax_e.plot(
+                    np.arange(len(med)),
+                    med,
+                    "--",
+                    color=color[name],
+                    lw=1.2,
+                    label=f"{name} median √CRB",
+                )
+    for name, (h, e) in paper_rows.items():
+        for ax, v, positive in ((ax_h, h, False), (ax_e, e, True)):
+            if v is None or not math.isfinite(v) or (positive and v <= 0):
+                continue
+            any_positive |= positive
+            ax.axhline(v, color=color[name], ls=":", lw=1.2)
+            ax.plot(
+                [k_last],
+                [v],
+                "D",
+                color=color[name],
+                ms=6,
+                mec="k",
+                mew=0.5,
+                ls="none",
+                label=f"{name} (paper)",
+            )
+    ax_h.set_xlabel("step k")
+    ax_h.set_ylabel("entropy (nats)")
+    ax_h.set_title("position entropy", fontsize="medium")
+    ax_e.set_xlabel("step k")
+    ax_e.set_ylabel("RMSE")
+    ax_e.set_title("position RMSE", fontsize="medium")
+    if any_positive:
+        ax_e.set_yscale("log")
+    for ax in (ax_h, ax_e):
+        ax.grid(True, alpha=0.3, which="both" if ax is ax_e else "major")
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize="x-small", framealpha=0.8)
+    return _save(fig, path)

@@ -1,0 +1,1 @@
+"""Sans-IO link emulation (issue 3)."""

@@ -1,0 +1,108 @@
+"""Mutual-information estimators: closed forms, agreement, and ranking power."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.special import xlogy
+
+from lmswarm.config import Scenario
+from lmswarm.dynamics import all_sequences, rollout
+from lmswarm.filter import ParticleFilter
+from lmswarm.information import exact_information, rb_information
+from lmswarm.seeker import SeekerModel
+
+SC = Scenario().replace(filter={"particles": 200})
+SK = SeekerModel(SC.seeker, SC.quantizer, SC.prior)
+NONE = np.empty((0, 3))
+
+
+def _belief(seed: int, steps: int = 5):
+    """A partly informed belief and the agent's state, from a few seeded measurements."""
+    rng = np.random.default_rng(seed)
+    pf = ParticleFilter(SK, SC.filter, SC.prior, SC.dynamics.area, rng)
+    r = np.array([300.0, 300.0, 22.3])
+    s = np.array([rng.uniform(-200, 600), rng.uniform(-200, 600), rng.uniform(-3, 3), 200.0])
+    for _ in range(steps):
+        s = rollout(s, np.array([[rng.integers(3)]]), SC.dynamics)[0, 0]
+        pf.update(s[None, :3], [SK.quantize(SK.sample(rng, s[:3], r), s[2])])
+    return pf.X, pf.W, s
+
+
+def test_exact_single_symbol_is_entropy_difference():
+    X, W, s = _belief(0)
+    pose = s[None, None, :3]
+    P = SK.outcome_probs(X, s[None, :3])[0]  # (N, O)
+    pz = W @ P
+    expect = -xlogy(pz, pz).sum() + np.sum(W * xlogy(P, P).sum(-1))
+    got = exact_information(SK, X, W, NONE, pose)[0]
+    assert got == pytest.approx(expect, abs=1e-10)
+    assert got > 0
+
+
+def test_information_is_zero_for_a_known_emitter():
+    X = np.repeat([[300.0, 300.0, 22.3]], 50, axis=0)
+    W = np.full(50, 1 / 50)
+    A = all_sequences(2)
+    S = rollout(np.array([0.0, 0.0, 0.8, 200.0]), A, SC.dynamics)[:, :, :3]
+    np.testing.assert_allclose(exact_information(SK, X, W, NONE, S), 0.0, atol=1e-9)
+    np.testing.assert_allclose(
+        rb_information(SK, X, W, NONE, A, S, 8, np.random.default_rng(0)), 0.0, atol=1e-5
+    )
+
+
+def test_exact_is_subadditive_and_conditioning_reduces_it():
+    """Given r the symbols are independent, so I(R; Z1, Z2) <= I(R; Z1) + I(R; Z2) and
+    I(R; Z2 | Z1) <= I(R; Z2)."""
+    X, W, s = _belief(1)
+    S = rollout(s, np.array([[2, 2]]), SC.dynamics)[0, :, :3]
+    i1 = exact_information(SK, X, W, NONE, S[None, :1])[0]
+    i2 = exact_information(SK, X, W, NONE, S[None, 1:])[0]
+    i12 = exact_information(SK, X, W, NONE, S[None])[0]
+    i2g1 = exact_information(SK, X, W, S[:1], S[None, 1:])[0]
+    assert i12 <= i1 + i2 + 1e-12
+    assert i2g1 == pytest.approx(i12 - i1, abs=1e-12)
+    assert i2g1 <= i2 + 1e-12
+
+
+@pytest.mark.parametrize("seed", [2, 3])
+def test_rb_agrees_with_exact(seed):
+    """Mean of 20 RB estimates (64 samples) within 4 standard errors (+0.002) of exact, for
+    every one of the 9 two-step plans, and for one-step plans conditioned on an earlier
+    agent's planned pose."""
+    X, W, s = _belief(seed)
+    other = rollout(s + [60.0, -40.0, 0.5, 0.0], np.array([[0]]), SC.dynamics)[0, :, :3]
+    for T, fixed in ((2, NONE), (1, other)):
+        A = all_sequences(T)
+        S = rollout(s, A, SC.dynamics)[:, :, :3]
+        ex = exact_information(SK, X, W, fixed, S)
+        reps = np.array(
+            [rb_information(SK, X, W, fixed, A, S, 64, np.random.default_rng(q)) for q in range(20)]
+        )
+        se = reps.std(axis=0, ddof=1) / np.sqrt(len(reps))
+        assert np.all(np.abs(reps.mean(axis=0) - ex) < 4 * se + 2e-3), (reps.mean(0), ex)
+
+
+def test_rb_picks_the_exact_best_plan():
+    """Over 8 beliefs x 10 seeds, the default RB (16 samples) picks the exact best of the 9
+    plans far more often than chance (1/9), and its regret is small against the gap."""
+    picks, regret, gap = [], [], []
+    for b in range(8):
+        X, W, s = _belief(10 + b)
+        A = all_sequences(2)
+        S = rollout(s, A, SC.dynamics)[:, :, :3]
+        ex = exact_information(SK, X, W, NONE, S)
+        for q in range(10):
+            c = int(np.argmax(rb_information(SK, X, W, NONE, A, S, 16, np.random.default_rng(q))))
+            picks.append(c == int(np.argmax(ex)))
+            regret.append(ex.max() - ex[c])
+            gap.append(ex.max() - ex.min())
+    assert np.mean(picks) >= 0.6, np.mean(picks)
+    assert np.mean(regret) < 0.1 * np.mean(gap), (np.mean(regret), np.mean(gap))
+
+
+def test_exact_refuses_intractable_problems():
+    X, W, s = _belief(4)
+    S = rollout(s, all_sequences(3)[:1], SC.dynamics)[:, :, :3]
+    with pytest.raises(ValueError, match="intractable"):
+        exact_information(SK, X, W, NONE, S, max_cells=1e5)

@@ -1,0 +1,294 @@
+"""Tests of the seeker model (eqs. 4-8) and its K-bit quantized likelihood (eqs. 20-21).
+
+The closed forms follow `READING.md` (sections Seeker and Quantization): rss ~ N(m, sigma^2)
+with m = mu log10(1 + max(range_max - dist, 0) / alpha), bearing noise w ~ xi t_5 +
+(1 - xi) N(0, pi^2/12) wrapped to the circle, detection iff in range, rss >= 0 and the noisy
+relative bearing lies within the field of view.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy import integrate, stats
+
+from lmswarm.angles import wrap
+from lmswarm.config import Scenario
+from lmswarm.seeker import Measurement, SeekerModel
+
+
+def make_model(bits: int = 4, fov_deg: float = 60.0, beyond_range: str = "silent"):
+    sc = Scenario().replace(
+        seeker={"fov_deg": fov_deg, "beyond_range": beyond_range}, quantizer={"bits": bits}
+    )
+    return SeekerModel(sc.seeker, sc.quantizer, sc.prior), sc
+
+
+def random_poses(rng: np.random.Generator, P: int) -> np.ndarray:
+    return np.column_stack(
+        [rng.uniform(-900, 900, P), rng.uniform(-900, 900, P), rng.uniform(-np.pi, np.pi, P)]
+    )
+
+
+def random_particles(rng: np.random.Generator, N: int, centre: np.ndarray) -> np.ndarray:
+    """Half uniform over the area, half within range_max of ``centre``; log-uniform alpha."""
+    n_near = N // 2
+    rad = rng.uniform(0, 600, n_near)
+    ang = rng.uniform(-np.pi, np.pi, n_near)
+    near = np.column_stack([centre[0] + rad * np.cos(ang), centre[1] + rad * np.sin(ang)])
+    far = rng.uniform(-1000, 1000, (N - n_near, 2))
+    alpha = np.exp(rng.uniform(math.log(5.0), math.log(100.0), N))
+    return np.column_stack([np.vstack([near, far]), alpha])
+
+
+# -- normalization -----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("beyond_range", ["silent", "noise"])
+@pytest.mark.parametrize("fov_deg", [60.0, 180.0])
+@pytest.mark.parametrize("bits", [1, 2, 4, 8])
+def test_outcome_probs_sum_to_one(bits, fov_deg, beyond_range):
+    model, _ = make_model(bits, fov_deg, beyond_range)
+    rng = np.random.default_rng(1000 + bits)
+    # K = 8 has 65537 outcomes per (pose, particle): keep the table small
+    N, P = (64, 4) if bits <= 4 else (12, 3)
+    poses = random_poses(rng, P)
+    X = random_particles(rng, N, poses[0])
+    out = model.outcome_probs(X, poses)
+    L = 2**bits
+    assert out.shape == (P, N, L * L + 1)
+    assert model.n_outcomes == L * L + 1 and model.NO_DET == L * L
+    assert np.all(out >= 0.0) and np.all(out <= 1.0)
+    np.testing.assert_allclose(out.sum(axis=-1), 1.0, rtol=0, atol=1e-12)
+    # some particles are detectable, so the table is not trivially all no-detection
+    assert out[0, :, -1].min() < 0.9
+
+
+def test_beyond_range_silent_is_never_detected():
+    model, _ = make_model()
+    rng = np.random.default_rng(2)
+    pose = np.array([[0.0, 0.0, 0.3]])
+    dist = rng.uniform(600.0, 1400.0, 50)
+    ang = rng.uniform(-np.pi, np.pi, 50)
+    X = np.column_stack([dist * np.cos(ang), dist * np.sin(ang), rng.uniform(5, 100, 50)])
+    X[0, :2] = (600.0, 0.0)  # exactly at range_max: range = 0, nothing heard
+    out = model.outcome_probs(X, pose)
+    assert np.all(out[..., -1] == 1.0)
+    assert np.all(out[..., :-1] == 0.0)
+    p = model.prob(X, np.repeat(pose, 3, axis=0), np.array([model.NO_DET, 0, 7]))
+    assert np.all(p[:, 0] == 1.0) and np.all(p[:, 1:] == 0.0)
+
+
+def test_beyond_range_noise_detects_half_the_time_in_view():
+    """eq. 4 read literally: beyond range_max, rss = tau, so P(rss >= 0) = 1/2."""
+    model, _ = make_model(fov_deg=180.0, beyond_range="noise")
+    X = np.array([[900.0, 0.0, 22.3], [0.0, -1200.0, 50.0]])
+    out = model.outcome_probs(X, np.array([[0.0, 0.0, 1.0]]))
+    np.testing.assert_allclose(out[0, :, -1], 0.5, atol=1e-12)
+
+
+# -- closed forms ------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("beyond_range", ["silent", "noise"])
+def test_detection_probability_without_fov_limit_is_phi_m_over_sigma(beyond_range):
+    model, sc = make_model(bits=4, fov_deg=180.0, beyond_range=beyond_range)
+    c = sc.seeker
+    rng = np.random.default_rng(3)
+    pose = np.array([[-200.0, 100.0, 2.0]])
+    n = 40
+    dist = rng.uniform(1.0, 599.0, n)
+    ang = rng.uniform(-np.pi, np.pi, n)
+    alpha = rng.uniform(5.0, 100.0, n)
+    X = np.column_stack([pose[0, 0] + dist * np.cos(ang), pose[0, 1] + dist * np.sin(ang), alpha])
+    out = model.outcome_probs(X, pose)[0]
+    dist_true = np.hypot(X[:, 0] - pose[0, 0], X[:, 1] - pose[0, 1])
+    m = c.mu * np.log10(1.0 + (c.range_max - dist_true) / alpha)
+    expected = stats.norm.cdf(m / c.sigma_rss)
+    np.testing.assert_allclose(1.0 - out[:, -1], expected, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(out[:, :-1].sum(axis=-1), expected, rtol=0, atol=1e-12)
+    # the rss factor alone, and its cells are the N(m, sigma^2) masses of [q_a, q_{a+1})
+    Pr, Pb = model.cell_probs(X, pose)
+    np.testing.assert_allclose(Pr[0].sum(-1), expected, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(Pb[0].sum(-1), 1.0, rtol=0, atol=1e-12)
+    e = model.rss_edges
+    cells = stats.norm.cdf((e[1:] - m[:, None]) / c.sigma_rss) - stats.norm.cdf(
+        (e[:-1] - m[:, None]) / c.sigma_rss
+    )
+    np.testing.assert_allclose(Pr[0], cells, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("fov_deg", [30.0, 60.0, 120.0, 180.0])
+def test_bearing_cells_match_integrated_mixture_density(fov_deg):
+    model, sc = make_model(bits=4, fov_deg=fov_deg)
+    c = sc.seeker
+    fov = math.radians(fov_deg)
+    pose = np.array([[0.0, 0.0, 0.4]])
+    deltas = np.array([0.0, 0.5, -1.0, 2.0, -3.0, np.pi])
+    X = np.column_stack(
+        [100 * np.cos(deltas + 0.4), 100 * np.sin(deltas + 0.4), np.full(deltas.size, 22.3)]
+    )
+    _, Pb = model.cell_probs(X, pose)
+    got = Pb[0].sum(-1)
+    # the mixture density of eq. 7 in closed form (scalar, fast under quad), checked on scipy
+    ct = float(stats.t.pdf(0.0, c.t_df)) / c.t_scale
+    cn = 1.0 / (c.gauss_sd * math.sqrt(2 * math.pi))
+
+    def pdf(w: float) -> float:
+        t = ct * (1.0 + (w / c.t_scale) ** 2 / c.t_df) ** (-(c.t_df + 1) / 2)
+        return c.xi * t + (1 - c.xi) * cn * math.exp(-0.5 * (w / c.gauss_sd) ** 2)
+
+    ws = np.linspace(-12, 12, 97)
+    ref = c.xi * stats.t.pdf(ws, c.t_df, scale=c.t_scale) + (1 - c.xi) * stats.norm.pdf(
+        ws, scale=c.gauss_sd
+    )
+    np.testing.assert_allclose([pdf(w) for w in ws], ref, rtol=1e-12, atol=0)
+
+    for j, delta in enumerate(deltas):
+        # P(|wrap(delta + w)| <= fov) = sum_k P(w in [-fov - delta, fov - delta] + 2 pi k)
+        tot = 0.0
+        for k in range(-5, 6):
+            lo, hi = -fov - delta + 2 * np.pi * k, fov - delta + 2 * np.pi * k
+            val, _ = integrate.quad(pdf, lo, hi, epsabs=1e-13, epsrel=1e-12)
+            tot += val
+        assert abs(got[j] - tot) < 1e-6, (delta, got[j], tot)
+
+
+def test_wrapped_cdf_periodic_and_monotone():
+    model, _ = make_model()
+    np.testing.assert_allclose(model.G(np.array([-np.pi])), 0.0, atol=1e-12)
+    np.testing.assert_allclose(model.G(np.array([np.pi])), 1.0, atol=1e-12)
+    np.testing.assert_allclose(model.G(np.array([0.0])), 0.5, atol=1e-7)  # symmetric noise
+    x = np.linspace(-np.pi, np.pi, 2001)
+    np.testing.assert_allclose(model.G(x + 2 * np.pi), model.G(x) + 1.0, atol=1e-12)
+    np.testing.assert_allclose(model.G(x - 2 * np.pi), model.G(x) - 1.0, atol=1e-12)
+    # far arguments take the periodic-reduction branch
+    np.testing.assert_allclose(model.G(x + 10 * np.pi), model.G(x) + 5.0, atol=1e-9)
+    np.testing.assert_allclose(model.G(x) + model.G(-x), 1.0, atol=1e-7)
+    for grid in (np.linspace(-3 * np.pi, 3 * np.pi, 20001), np.linspace(-20, 20, 20001)):
+        g = model.G(grid)
+        assert np.all(np.diff(g) >= -1e-12)
+
+
+def test_prob_agrees_with_outcome_probs():
+    model, _ = make_model(bits=4)
+    rng = np.random.default_rng(4)
+    M, N = 30, 40
+    poses = random_poses(rng, M)
+    X = random_particles(rng, N, poses[0])
+    # put a few particles next to each pose so detection cells have mass
+    X[:M, :2] = poses[:, :2] + rng.normal(0, 150, (M, 2))
+    outcomes = rng.integers(0, model.n_outcomes, M)
+    outcomes[::5] = model.NO_DET
+    p = model.prob(X, poses, outcomes)
+    assert p.shape == (N, M)
+    table = model.outcome_probs(X, poses)  # (M, N, O)
+    expected = table[np.arange(M), :, outcomes].T
+    np.testing.assert_allclose(p, expected, rtol=0, atol=1e-12)
+    assert expected.max() > 1e-3  # the comparison is not between zeros only
+
+
+# -- sampling ----------------------------------------------------------------------------
+
+
+def test_sampling_agrees_with_likelihood():
+    model, _ = make_model(bits=4)
+    L = model.L
+    rng = np.random.default_rng(20240601)
+    r = np.array([300.0, 300.0, 22.3])
+    pose = np.array([0.0, 300.0, 0.0])  # 300 units west of the emitter, facing it
+    n = 20000
+    o = np.array([model.quantize(model.sample(rng, pose, r), pose[2]) for _ in range(n)])
+    p = model.outcome_probs(r[None], pose[None])[0, 0]
+    # no detection: within 4 binomial standard errors
+    f0 = np.mean(o == model.NO_DET)
+    se = math.sqrt(p[-1] * (1 - p[-1]) / n)
+    assert abs(f0 - p[-1]) < 4 * se, (f0, p[-1], se)
+    det = o[o != model.NO_DET]
+    # rss-cell and bearing-cell marginals among detections: total variation < 0.05
+    Pdet = p[:-1].reshape(L, L)
+    for axis, cells in ((1, det // L), (0, det % L)):
+        expected = Pdet.sum(axis=axis) / Pdet.sum()
+        emp = np.bincount(cells, minlength=L) / det.size
+        tv = 0.5 * np.abs(emp - expected).sum()
+        assert tv < 0.05, (axis, tv)
+    # the joint too, with a looser bound (256 cells)
+    emp = np.bincount(o, minlength=model.n_outcomes) / n
+    assert 0.5 * np.abs(emp - p).sum() < 0.05
+
+
+def test_sample_conditions_of_eq8():
+    model, sc = make_model()
+    rng = np.random.default_rng(5)
+    r = np.array([300.0, 300.0, 22.3])
+    far = model.sample(rng, np.array([300.0, -400.0, math.pi / 2]), r)  # 700 units away
+    assert far == Measurement(False)
+    for _ in range(200):
+        z = model.sample(rng, np.array([100.0, 300.0, 0.2]), r)
+        if z.detected:
+            assert z.rss >= 0.0
+            assert abs(float(wrap(z.bear - 0.2))) <= sc.seeker.fov + 1e-12
+
+
+# -- quantizer ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("fov_deg", [60.0, 180.0])
+@pytest.mark.parametrize("bits", [1, 4, 8])
+def test_quantizer_edges(bits, fov_deg):
+    model, _ = make_model(bits, fov_deg)
+    L = 2**bits
+    fov = math.radians(fov_deg)
+    eps = 1e-9
+    for phi in (0.0, 2.5, -3.0):
+        lo = model.quantize(Measurement(True, 1e-9, float(wrap(phi - fov + eps))), phi)
+        hi = model.quantize(Measurement(True, 1e9, float(wrap(phi + fov - eps))), phi)
+        assert lo == 0  # rss cell 0, bearing cell 0
+        assert hi == (L - 1) * L + (L - 1)  # top rss cell, top bearing cell
+        assert model.quantize(Measurement(False), phi) == model.NO_DET == L * L
+        # rss cell boundaries q_a = a rss_max / L, lower edge closed
+        q = model.rss_max / L
+        for a in range(0, L, max(1, L // 4)):
+            o = model.quantize(Measurement(True, a * q + 1e-6, phi), phi)
+            assert o // L == a
+
+
+def test_rss_max():
+    for bits in (1, 4):
+        model, sc = make_model(bits)
+        expected = sc.seeker.mu * math.log10(1 + sc.seeker.range_max / sc.prior.alpha_min)
+        assert model.rss_max == pytest.approx(expected, rel=1e-14)
+        assert model.rss_edges[0] == 0.0 and model.rss_edges[-1] == np.inf
+        np.testing.assert_allclose(model.rss_edges[:-1], np.arange(2**bits) * expected / 2**bits)
+    assert make_model()[0].rss_max == pytest.approx(66.8 * math.log10(121.0), rel=1e-14)
+
+
+# -- interpolated tables used by the planner ---------------------------------------------
+
+
+def _fast_vs_exact(bits: int) -> tuple[float, float]:
+    model, _ = make_model(bits, 60.0)
+    # a ray of particles covering m in [0, rss_max] (alpha = alpha_min) at many bearings
+    n = 1500
+    dist = np.linspace(0.5, 599.5, n)
+    ang = np.linspace(-np.pi, np.pi, n)
+    X = np.column_stack([dist * np.cos(ang), dist * np.sin(ang), np.full(n, 5.0)])
+    poses = np.array([[0.0, 0.0, 0.3], [10.0, -20.0, -2.0]])
+    Pr, Pb = model.cell_probs(X, poses)
+    Fr, Fb = model.cell_probs_fast(X, poses)
+    assert Fr.shape == Pr.shape and Fb.shape == Pb.shape
+    return float(np.abs(Fr - Pr).max()), float(np.abs(Fb - Pb).max())
+
+
+@pytest.mark.parametrize("bits", [1, 2, 4, 5])
+def test_cell_probs_fast_within_documented_error(bits):
+    er, eb = _fast_vs_exact(bits)
+    assert er < 1e-6 and eb < 1e-6, (er, eb)
+
+
+@pytest.mark.parametrize("bits", [6, 8])
+def test_cell_probs_fast_within_documented_error_many_levels(bits):
+    er, eb = _fast_vs_exact(bits)
+    assert er < 1e-6 and eb < 1e-6, (er, eb)
