@@ -165,6 +165,13 @@ class AgentCore:
         A, states = candidate_plans(self.s, p.horizon, dyn)
         fixed = self._fixed_poses() if p.coordination == "sequential" else np.empty((0, 3))
         c, values = best_response(objective, fixed, A, states)
+        if p.tie_tol > 0:
+            # among plans within tie_tol nats of the best (all ~0 when the belief is out of
+            # the seeker's reach), fly towards the estimate rather than straight on
+            tied = np.flatnonzero(values >= values[c] - p.tie_tol)
+            if tied.size > 1:
+                d = np.linalg.norm(states[tied, -1, :2] - self.pf.mean(), axis=-1)
+                c = int(tied[np.argmin(d)])
         self.plan_value = float(values[c])
         return tuple(int(a) for a in A[c])
 

@@ -167,6 +167,7 @@ class PlannerConfig:
     mi_samples: int = 16  # conditioning samples of the RB estimator
     plan_particles: int = 200  # particles subsampled from the belief for planning
     joint_max_candidates: int = 20_000
+    tie_tol: float = 1e-3  # nats; plans this close to the best tie, broken towards the estimate
 
     def __post_init__(self) -> None:
         _check(
@@ -188,6 +189,7 @@ class PlannerConfig:
             isinstance(self.mi_samples, int) and self.mi_samples >= 1,
             "planner.mi_samples must be >= 1",
         )
+        _check(self.tie_tol >= 0, "planner.tie_tol must be >= 0")
         _check(
             isinstance(self.plan_particles, int) and self.plan_particles >= 10,
             "planner.plan_particles must be >= 10",

@@ -28,15 +28,16 @@ from lmswarm.resampling import systematic
 from lmswarm.seeker import SeekerModel
 
 
-def _outcome_entropy(Pr: np.ndarray, Pb: np.ndarray) -> np.ndarray:
-    """Entropy of each particle's outcome distribution, ``(..., N)`` from ``(..., N, L)`` tables.
+def _outcome_entropy(Pr: np.ndarray, Pb: np.ndarray, Hr: np.ndarray, Hb: np.ndarray
+                     ) -> np.ndarray:
+    """Entropy of each particle's outcome distribution, ``(..., N)``.
 
-    H = -sum_ab Pr_a Pb_b log(Pr_a Pb_b) - p_nd log p_nd
-      = -(sum_a Pr_a log Pr_a) sum Pb - (sum_b Pb_b log Pb_b) sum Pr - p_nd log p_nd.
+    H = -sum_ab Pr_a Pb_b log(Pr_a Pb_b) - p_nd log p_nd = Hr sum(Pb) + Hb sum(Pr) + h(p_nd),
+    with ``Hr = -sum_a Pr_a log Pr_a`` and ``Hb = -sum_b Pb_b log Pb_b``, ``(..., N)``.
     """
     sr, sb = Pr.sum(-1), Pb.sum(-1)
     nd = np.clip(1.0 - sr * sb, 0.0, 1.0)
-    return -(xlogy(Pr, Pr).sum(-1) * sb + xlogy(Pb, Pb).sum(-1) * sr + xlogy(nd, nd))
+    return Hr * sb + Hb * sr - xlogy(nd, nd)
 
 
 def _marginal_entropy(W: np.ndarray, Pr: np.ndarray, Pb: np.ndarray) -> np.ndarray:
@@ -46,9 +47,9 @@ def _marginal_entropy(W: np.ndarray, Pr: np.ndarray, Pb: np.ndarray) -> np.ndarr
     (probabilities need no more; the entropies are summed in float64).
     """
     P, N, L = Pr.shape
-    Pr32, Pb32 = Pr.astype(np.float32), Pb.astype(np.float32)
+    Pr32, Pb32 = Pr.astype(np.float32, copy=False), Pb.astype(np.float32, copy=False)
     Q = (Pr32[:, :, :, None] * Pb32[:, :, None, :]).reshape(P, N, L * L)
-    M = np.matmul(W.astype(np.float32), Q)  # (P, S, L*L)
+    M = np.matmul(W.astype(np.float32, copy=False), Q)  # (P, S, L*L)
     nd = np.clip(1.0 - M.sum(-1, dtype=np.float64), 0.0, 1.0)
     mlogm = M * np.log(np.maximum(M, np.float32(1e-30)))
     return -(mlogm.sum(-1, dtype=np.float64) + xlogy(nd, nd))
@@ -62,8 +63,8 @@ def _sample_outcomes(Pr: np.ndarray, Pb: np.ndarray, U: np.ndarray, L: int) -> n
     """
     sr, sb = Pr.sum(-1), Pb.sum(-1)
     det = U[..., 0] < sr * sb
-    cr = np.cumsum(Pr, -1) / np.maximum(sr, 1e-300)[..., None]
-    cb = np.cumsum(Pb, -1) / np.maximum(sb, 1e-300)[..., None]
+    cr = np.cumsum(Pr, -1) / np.maximum(sr, 1e-30)[..., None]
+    cb = np.cumsum(Pb, -1) / np.maximum(sb, 1e-30)[..., None]
     a = np.minimum((cr < U[..., 1:2]).sum(-1), L - 1)
     b = np.minimum((cb < U[..., 2:3]).sum(-1), L - 1)
     return np.where(det, a * L + b, L * L)
@@ -125,7 +126,7 @@ def rb_information(
         )
         inv = inv.reshape(-1)
         par = parent_of[first]  # parent node of each new node
-        Pr, Pb = model.cell_probs_fast(X, poses[first, j])  # (n, N, L)
+        Pr, Pb, Hr, Hb = model.cell_probs_fast(X, poses[first, j], entropies=True)  # (n, N, L)
         if j == 0:
             lwj = np.broadcast_to(node_lw, (uniq.shape[0], *node_lw.shape[1:]))
         else:
@@ -133,7 +134,7 @@ def rb_information(
             with np.errstate(divide="ignore"):
                 lwj = node_lw[par] + np.log(lik)
         Wj = _normalize_rows(lwj)  # p(r | z_<j) for each sample
-        Hc = _outcome_entropy(Pr, Pb)  # (n, N)
+        Hc = _outcome_entropy(Pr, Pb, Hr, Hb)  # (n, N)
         mi = _marginal_entropy(Wj, Pr, Pb) - np.einsum("psn,pn->ps", Wj, Hc)
         total += mi.mean(axis=1)[inv]
         if j + 1 < M:

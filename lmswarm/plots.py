@@ -1,7 +1,8 @@
 """Figures of a run and of a Monte Carlo study, in the look of the paper's Figs. 2 and 3.
 
 * :func:`route_panel` draws one map: agent routes, one agent's final particle cloud coloured
-  by weight (and/or a 95 % covariance ellipse), the true emitter;
+  by weight (and/or a 95 % covariance ellipse), the true emitter -- and, when that cloud is
+  too small to see at map scale, a zoomed inset of it;
 * :func:`fig2` / :func:`fig2_panels` save one map of a :class:`~lmswarm.simulator.RunResult`
   or one panel per method (Fig. 2 (a)-(d));
 * :func:`fig3` saves entropy and RMSE against step over many runs, with 10th-90th
@@ -32,6 +33,12 @@ if TYPE_CHECKING:
 DPI = 120
 CHI2_2DOF_95 = -2.0 * math.log(0.05)  # 95 % quantile of chi-square with 2 degrees of freedom
 _MAX_AGENT_LABELS = 8  # more agents than this share one "routes" legend entry
+ZOOM_FRACTION = 0.10  # zoom when the cloud's +-3 sd extent is below this share of the map width
+_ZOOM_SD = 4.0  # the inset spans the weighted mean +- this many sd ...
+_ZOOM_MIN_HALF = 2.0  # ... but at least +- this many units
+_INSET_SIZE = 0.38  # inset side as a fraction of the panel
+_INSET_PAD = 0.02  # gap to the panel's right / top edge ...
+_INSET_PAD_BOTTOM = 0.06  # ... and to its bottom / left edge, room for the inset's tick labels
 
 
 def _save(fig: Figure, path: str | Path) -> Path:
@@ -64,6 +71,121 @@ def covariance_ellipse(
     return Ellipse(tuple(np.asarray(mean, dtype=float)[:2]), width, height, angle=angle, **kwargs)
 
 
+def _weighted_moments(P: np.ndarray, W: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """Weighted mean (2,) and covariance (2, 2) of positions ``P[:, :2]``; None if undefined."""
+    xy = P[:, :2]
+    w_sum = W.sum()
+    if not (w_sum > 0 and np.all(np.isfinite(W)) and np.all(np.isfinite(xy))):
+        return None
+    m = W @ xy / w_sum
+    d = xy - m
+    cov = (W[:, None] * d).T @ d / w_sum
+    return m, cov
+
+
+def _zoom_half_width(cov: np.ndarray, area: float) -> float | None:
+    """Half-width of the inset for a cloud of covariance ``cov``, or None if it is visible.
+
+    The cloud counts as small when its +-3 sd extent along its major axis is below
+    ``ZOOM_FRACTION`` of the map width ``2 * area``; the inset then spans +-4 sd (>= 2 units).
+    """
+    cov = np.asarray(cov, dtype=float)
+    if cov.shape != (2, 2) or not np.all(np.isfinite(cov)):
+        return None
+    sd = math.sqrt(max(float(np.linalg.eigvalsh(0.5 * (cov + cov.T))[-1]), 0.0))
+    if 6.0 * sd >= ZOOM_FRACTION * 2.0 * area:
+        return None
+    return max(_ZOOM_SD * sd, _ZOOM_MIN_HALF)
+
+
+def _inset_bounds(center: np.ndarray, half: float, target: np.ndarray, area: float) -> list[float]:
+    """Axes-fraction bounds of the inset: lower right, unless it would hide the zoomed spot or
+    the emitter, then upper right, then lower left (upper left holds the legend)."""
+    lo, hi = _INSET_PAD_BOTTOM, 1.0 - _INSET_PAD - _INSET_SIZE
+    candidates = [(hi, lo), (hi, hi), (lo, lo)]
+    points = [np.asarray(center, float)[:2], np.asarray(target, float)[:2]]
+    for x0, y0 in candidates:
+        # the inset's rectangle in data coordinates, grown by the zoom half-width
+        rx = -area + 2.0 * area * np.array([x0, x0 + _INSET_SIZE])
+        ry = -area + 2.0 * area * np.array([y0, y0 + _INSET_SIZE])
+        hidden = any(
+            rx[0] - half <= p[0] <= rx[1] + half and ry[0] - half <= p[1] <= ry[1] + half
+            for p in points
+        )
+        if not hidden:
+            return [x0, y0, _INSET_SIZE, _INSET_SIZE]
+    return [candidates[0][0], candidates[0][1], _INSET_SIZE, _INSET_SIZE]
+
+
+def _units(x: float) -> str:
+    """A width for the inset's note: ``4.0``, ``12``, ``150``."""
+    return f"{x:.1f}" if x < 10 else f"{x:.0f}"
+
+
+def _zoom_inset(
+    ax: Axes,
+    center: np.ndarray,
+    cov: np.ndarray,
+    half: float,
+    target: np.ndarray,
+    area: float,
+    *,
+    sc: PathCollection | None = None,
+    P: np.ndarray | None = None,
+    W: np.ndarray | None = None,
+    ellipse: tuple[np.ndarray, np.ndarray] | None = None,
+) -> Axes:
+    """A zoomed inset of ``ax`` around ``center`` (+- ``half``): the particles ``P`` coloured
+    by ``W`` with ``sc``'s colormap and norm, their mean (black x) and 95 % ellipse of ``cov``,
+    or, without particles, the given ``ellipse`` and its mean (orange); the emitter (red star).
+    """
+    ax_in = ax.inset_axes(_inset_bounds(center, half, target, area), zorder=6)
+    if P is not None and W is not None:
+        order = np.argsort(W)
+        ax_in.scatter(
+            P[order, 0],
+            P[order, 1],
+            c=W[order],
+            cmap=sc.get_cmap() if sc is not None else "viridis",
+            norm=sc.norm if sc is not None else None,
+            s=6,
+            linewidths=0,
+            alpha=0.8,
+            zorder=1,
+        )
+        ax_in.add_patch(
+            covariance_ellipse(center, cov, fill=False, ec="k", lw=1.0, ls="--", zorder=3)
+        )
+        ax_in.plot(center[0], center[1], "x", color="k", ms=7, mew=1.5, zorder=4)
+    if ellipse is not None:
+        mean, e_cov = ellipse
+        ax_in.add_patch(
+            covariance_ellipse(mean, e_cov, fill=False, ec="tab:orange", lw=1.5, zorder=3)
+        )
+        ax_in.plot(mean[0], mean[1], "+", color="tab:orange", ms=9, mew=1.5, zorder=4)
+    t = np.asarray(target, dtype=float)
+    ax_in.plot(t[0], t[1], "*", color="red", ms=12, mec="k", mew=0.6, zorder=5)
+    ax_in.set_xlim(center[0] - half, center[0] + half)
+    ax_in.set_ylim(center[1] - half, center[1] + half)
+    ax_in.set_aspect("equal")
+    ax_in.locator_params(nbins=4)
+    ax_in.ticklabel_format(useOffset=False)
+    ax_in.tick_params(labelsize=6, length=2, pad=1)
+    ax_in.text(
+        0.03,
+        0.97,
+        f"zoom, width {_units(2.0 * half)} units",
+        transform=ax_in.transAxes,
+        ha="left",
+        va="top",
+        fontsize=6,
+        bbox={"boxstyle": "round,pad=0.2", "fc": "white", "ec": "none", "alpha": 0.8},
+        zorder=7,
+    )
+    ax.indicate_inset_zoom(ax_in, edgecolor="0.3", alpha=0.8)
+    return ax_in
+
+
 def route_panel(
     ax: Axes,
     states: np.ndarray,
@@ -76,6 +198,7 @@ def route_panel(
     *,
     agent: int = 0,
     legend: bool = True,
+    zoom: bool = True,
 ) -> PathCollection | None:
     """Draw one map of a run on ``ax`` (the paper's Fig. 2 look); returns the particle scatter.
 
@@ -87,6 +210,10 @@ def route_panel(
     area : half-width, the limits are [-area, area]^2 with equal aspect;
     ellipse : optional (mean (2,), cov (2, 2)) whose 95 % ellipse is drawn (e.g. a Kalman
     filter's belief), with its mean as a cross.
+    zoom : when agent ``agent``'s cloud (or, without particles, ``ellipse``) is small -- its
+    +-3 sd extent below ``ZOOM_FRACTION`` of the map width -- add an inset (``ax.child_axes``)
+    centred on its weighted mean, +-4 sd wide, with the particles, mean, 95 % ellipse and
+    emitter, and mark the zoomed square on the map.
     The returned scatter (None without particles) can feed ``fig.colorbar``.
     """
     states = np.asarray(states, dtype=float)
@@ -95,6 +222,7 @@ def route_panel(
     n = states.shape[1]
     colors = [f"C{(i + 1) % 10}" for i in range(n)]  # C0 is left for nothing in particular
     sc = None
+    P = W = moments = None
     if particles is not None:
         P = np.asarray(particles, dtype=float)
         P = P[agent] if P.ndim == 3 else P
@@ -112,9 +240,9 @@ def route_panel(
             zorder=1,
             label=f"particles (agent {agent})",
         )
-        w_sum = W.sum()
-        if w_sum > 0 and np.all(np.isfinite(W)):
-            m = W @ P[:, :2] / w_sum
+        moments = _weighted_moments(P, W)
+        if moments is not None:
+            m = moments[0]
             ax.plot(
                 m[0],
                 m[1],
@@ -161,6 +289,18 @@ def route_panel(
         ax.set_title(title, fontsize="medium")
     if legend:
         ax.legend(loc="upper left", fontsize="x-small", framealpha=0.8, markerscale=0.8)
+    if zoom:
+        if moments is not None:
+            half = _zoom_half_width(moments[1], area)
+            if half is not None:
+                _zoom_inset(
+                    ax, moments[0], moments[1], half, t, area, sc=sc, P=P, W=W, ellipse=ellipse
+                )
+        elif ellipse is not None and particles is None:
+            mean = np.asarray(ellipse[0], dtype=float)[:2]
+            half = _zoom_half_width(ellipse[1], area) if np.all(np.isfinite(mean)) else None
+            if half is not None:
+                _zoom_inset(ax, mean, np.asarray(ellipse[1], float), half, t, area, ellipse=ellipse)
     return sc
 
 

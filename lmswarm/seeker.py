@@ -28,6 +28,7 @@ from scipy.special import ndtr, stdtr
 
 from lmswarm.angles import wrap
 from lmswarm.config import PriorConfig, QuantizerConfig, SeekerConfig
+from lmswarm.quantizer import Quantizer
 
 _LN10 = math.log(10.0)
 
@@ -65,17 +66,10 @@ class SeekerModel:
 
     def __init__(self, seeker: SeekerConfig, quantizer: QuantizerConfig, prior: PriorConfig):
         self.cfg = seeker
-        self.L = quantizer.levels
-        self.n_outcomes = self.L * self.L + 1
-        self.NO_DET = self.L * self.L
-        self.fov = seeker.fov
-        # eqs. 20-21: rss in L levels over [0, rss_max], the top one open-ended
-        self.rss_max = seeker.mu * math.log10(1.0 + seeker.range_max / prior.alpha_min)
-        e = np.linspace(0.0, self.rss_max, self.L + 1)
-        e[-1] = np.inf
-        self.rss_edges = e
-        # bearing relative to the heading in L levels over [-phi_fov, phi_fov]
-        self.bear_edges = np.linspace(-self.fov, self.fov, self.L + 1)
+        self.quantizer = q = Quantizer(quantizer, seeker, prior)
+        self.L, self.NO_DET, self.n_outcomes = q.L, q.NO_DET, q.n_outcomes
+        self.fov, self.rss_max = q.fov, q.rss_max
+        self.rss_edges, self.bear_edges = q.rss_edges, q.bear_edges
         grid, G = _wrapped_cdf_table(seeker.xi, seeker.t_df, seeker.t_scale, seeker.gauss_sd)
         # the table extended by periodicity to [-3 pi, 3 pi] for branch-free interpolation
         n = grid.size - 1
@@ -139,24 +133,7 @@ class SeekerModel:
 
     def quantize(self, z: Measurement, phi: float) -> int:
         """Outcome index of ``z`` taken with heading ``phi`` (eq. 20)."""
-        if not z.detected:
-            return self.NO_DET
-        L = self.L
-        a = int(np.clip(np.searchsorted(self.rss_edges, z.rss, side="right") - 1, 0, L - 1))
-        rel = float(wrap(z.bear - phi))
-        b = int(np.clip(np.floor((rel + self.fov) / (2 * self.fov) * L), 0, L - 1))
-        return a * L + b
-
-    def cell_centre(self, o: int, phi: float) -> tuple[float, float] | None:
-        """A representative (rss, absolute bearing) for outcome ``o`` (for display only)."""
-        if o == self.NO_DET:
-            return None
-        a, b = divmod(int(o), self.L)
-        hi = self.rss_edges[a + 1] if a + 1 < self.L else self.rss_edges[a] + self.rss_max / self.L
-        return (
-            0.5 * (self.rss_edges[a] + hi),
-            float(wrap(phi + 0.5 * (self.bear_edges[b] + self.bear_edges[b + 1]))),
-        )
+        return self.quantizer.quantize(z.detected, z.rss, z.bear, phi)
 
     # -- likelihood tables ---------------------------------------------------------------
     def cell_probs(self, X: np.ndarray, poses: np.ndarray):
@@ -175,28 +152,35 @@ class SeekerModel:
         Pb = np.diff(Gb, axis=-1)
         return np.maximum(Pr, 0.0), np.maximum(Pb, 0.0)
 
-    def cell_probs_fast(self, X: np.ndarray, poses: np.ndarray):
+    def cell_probs_fast(self, X: np.ndarray, poses: np.ndarray, entropies: bool = False):
         """:meth:`cell_probs` by linear interpolation in tables over m and the relative bearing.
 
-        Same shapes; errors below 1e-6 per cell (tables of about 17000 x L and 4097 x L).
+        Same shapes, float32; errors below 1e-6 per cell (tables of 17000 x L and 4097 x L).
         The planner evaluates thousands of poses per decision and uses this; the filter uses
-        the exact :meth:`prob`.
+        the exact :meth:`prob`. With ``entropies`` also returns ``Hr = -sum_a Pr log Pr`` and
+        ``Hb = -sum_b Pb log Pb``, ``(P, N)`` each, from the same tables.
         """
         if self._fast is None:
             self._fast = self._build_fast_tables()
         hm, Tr, Tb = self._fast
+        L = self.L
         m, inr, delta = self._geometry(X, np.atleast_2d(poses))
         u = m * (1.0 / hm)
         i = np.minimum(u.astype(np.int64), Tr.shape[0] - 2)
-        f = (u - i)[..., None]
-        Pr = (Tr[i] * (1.0 - f) + Tr[i + 1] * f) * inr[..., None]
+        f = (u - i).astype(np.float32)[..., None]
+        R = (Tr[i] * (1 - f) + Tr[i + 1] * f) * inr[..., None]
         v = (delta + np.pi) * ((Tb.shape[0] - 1) / (2 * np.pi))
         j = np.minimum(v.astype(np.int64), Tb.shape[0] - 2)
-        g = (v - j)[..., None]
-        Pb = Tb[j] * (1.0 - g) + Tb[j + 1] * g
-        return Pr, Pb
+        g = (v - j).astype(np.float32)[..., None]
+        B = Tb[j] * (1 - g) + Tb[j + 1] * g
+        if entropies:
+            return R[..., :L], B[..., :L], R[..., L], B[..., L]
+        return R[..., :L], B[..., :L]
 
     def _build_fast_tables(self):
+        """Rows of cell masses, plus their entropy in the last column, over m and delta."""
+        from scipy.special import xlogy
+
         s = self.cfg.sigma_rss
         hm = 0.01
         mg = np.arange(0.0, self.rss_max + 10 * s + 2 * hm, hm)
@@ -204,6 +188,8 @@ class SeekerModel:
         Tr = np.maximum(Fr[:, :-1] - Fr[:, 1:], 0.0)
         dg = np.linspace(-np.pi, np.pi, 4097)
         Tb = np.maximum(np.diff(self.G(self.bear_edges - dg[:, None]), axis=-1), 0.0)
+        Tr = np.column_stack([Tr, -xlogy(Tr, Tr).sum(-1)]).astype(np.float32)
+        Tb = np.column_stack([Tb, -xlogy(Tb, Tb).sum(-1)]).astype(np.float32)
         return hm, Tr, Tb
 
     def outcome_probs(self, X: np.ndarray, poses: np.ndarray) -> np.ndarray:

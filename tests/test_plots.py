@@ -104,6 +104,79 @@ def test_route_panel_with_ellipse_and_no_particles():
     assert len(ax.patches) == 1
 
 
+def _cloud(sd: float, center=(300.0, 300.0), n: int = 4, N: int = 400, seed: int = 3):
+    """Particles (n, N, 3) around ``center`` with spread ``sd``, and random weights (n, N)."""
+    rng = np.random.default_rng(seed)
+    xy = np.asarray(center) + rng.normal(0.0, sd, (n, N, 2))
+    particles = np.concatenate([xy, rng.uniform(5, 100, (n, N, 1))], axis=-1)
+    weights = rng.random((n, N))
+    return particles, weights / weights.sum(axis=1, keepdims=True)
+
+
+def test_route_panel_tight_cloud_gets_zoom_inset(tmp_path):
+    r = fake_result()
+    fig = Figure(layout="constrained")
+    ax = fig.subplots()
+    particles, weights = _cloud(sd=1.5)
+    sc = route_panel(ax, r.states, particles, weights, r.target, 1000.0, title="tight")
+    assert sc is not None
+    assert ax.get_xlim() == (-1000.0, 1000.0)  # the map itself is not zoomed
+    (inset,) = ax.child_axes
+    m = weights[0] @ particles[0, :, :2] / weights[0].sum()
+    x0, x1 = inset.get_xlim()
+    y0, y1 = inset.get_ylim()
+    assert (x0 + x1) / 2 == pytest.approx(m[0])
+    assert (y0 + y1) / 2 == pytest.approx(m[1])
+    assert 2.0 * 4.0 * 1.0 < x1 - x0 < 2.0 * 4.0 * 2.0  # about +-4 sd
+    (isc,) = inset.collections
+    assert isc.norm is sc.norm
+    assert isc.get_cmap() is sc.get_cmap()
+    assert len(inset.patches) == 1  # the 95 % ellipse of the weighted covariance
+    assert any(t.get_text().startswith("zoom, width ") for t in inset.texts)
+    fig.savefig(tmp_path / "tight.png", format="png")  # renders without warnings
+    assert _is_png(tmp_path / "tight.png")
+
+
+def test_route_panel_wide_cloud_or_zoom_off_has_no_inset():
+    r = fake_result()
+    particles, weights = _cloud(sd=80.0)
+    for parts, wts, zoom in ((particles, weights, True), (*_cloud(sd=1.5), False)):
+        fig = Figure()
+        ax = fig.subplots()
+        route_panel(ax, r.states, parts, wts, r.target, 1000.0, zoom=zoom)
+        assert ax.child_axes == []
+
+
+def test_route_panel_degenerate_cloud_zooms_at_least_two_units():
+    r = fake_result()
+    particles, _ = _cloud(sd=0.0)
+    fig = Figure()
+    ax = fig.subplots()
+    route_panel(ax, r.states, particles, None, r.target, 1000.0)
+    (inset,) = ax.child_axes
+    assert inset.get_xlim() == pytest.approx((298.0, 302.0))
+
+
+def test_route_panel_small_ellipse_without_particles_zooms():
+    r = fake_result()
+    fig = Figure()
+    ax = fig.subplots()
+    mean = np.array([280.0, 310.0])
+    route_panel(ax, r.states, None, None, r.target, 1000.0, ellipse=(mean, np.diag([9.0, 4.0])))
+    (inset,) = ax.child_axes
+    assert inset.get_xlim() == pytest.approx((268.0, 292.0))  # mean +- 4 sd, sd = 3
+    assert inset.get_ylim() == pytest.approx((298.0, 322.0))
+    assert len(inset.patches) == 1
+
+
+def test_fig2_tight_cloud_writes_png(tmp_path):
+    r = fake_result()
+    r.particles, r.weights = _cloud(sd=2.0, center=r.target[:2])
+    assert _is_png(fig2(r, tmp_path / "zoom.png"))
+    results = {"proposed": r, "random": fake_result(seed=1, method="random")}
+    assert _is_png(fig2_panels(results, tmp_path / "zoom_panels.png"))
+
+
 def test_covariance_ellipse_axes():
     e = covariance_ellipse(np.zeros(2), np.diag([1.0, 4.0]))
     s = math.sqrt(-2 * math.log(0.05))
