@@ -44,13 +44,18 @@ def _marginal_entropy(W: np.ndarray, Pr: np.ndarray, Pb: np.ndarray) -> np.ndarr
     """Entropy of the outcome marginal under weight rows ``W : (P, S, N)``: ``(P, S)``.
 
     p(a, b) = sum_n W_n Pr[n, a] Pb[n, b] as one batched matrix product per pose, in float32
-    (probabilities need no more; the entropies are summed in float64).
+    (probabilities need no more; the entropies are summed in float64). rss cells with mass
+    below 1e-10 under every particle and pose are left out of the product (a concentrated
+    belief reaches only a few of them); the no-detection mass is computed exactly.
     """
-    P, N, L = Pr.shape
-    Pr32, Pb32 = Pr.astype(np.float32, copy=False), Pb.astype(np.float32, copy=False)
-    Q = (Pr32[:, :, :, None] * Pb32[:, :, None, :]).reshape(P, N, L * L)
-    M = np.matmul(W.astype(np.float32, copy=False), Q)  # (P, S, L*L)
-    nd = np.clip(1.0 - M.sum(-1, dtype=np.float64), 0.0, 1.0)
+    keep = Pr.max(axis=(0, 1)) > 1e-10
+    W32 = W.astype(np.float32, copy=False)
+    nd = np.clip(np.matmul(W, (1.0 - Pr.sum(-1) * Pb.sum(-1))[..., None])[..., 0], 0.0, 1.0)
+    Pr32 = Pr[..., keep].astype(np.float32, copy=False)
+    Pb32 = Pb.astype(np.float32, copy=False)
+    P, N, La = Pr32.shape
+    Q = (Pr32[:, :, :, None] * Pb32[:, :, None, :]).reshape(P, N, La * Pb.shape[-1])
+    M = np.matmul(W32, Q)  # (P, S, La*L)
     mlogm = M * np.log(np.maximum(M, np.float32(1e-30)))
     return -(mlogm.sum(-1, dtype=np.float64) + xlogy(nd, nd))
 

@@ -116,7 +116,10 @@ class SeekerModel:
         rng_ = np.maximum(c.range_max - dist, 0.0)  # eq. 5, max(range_max - dist, 0)
         m = c.mu * np.log1p(rng_ / X[None, :, 2]) / _LN10  # eq. 4 mean
         inr = dist < c.range_max if self._silent else np.ones_like(dist, dtype=bool)
-        delta = wrap(np.arctan2(dy, dx) - poses[:, None, 2])  # eq. 6, relative to heading
+        delta = np.arctan2(dy, dx) - poses[:, None, 2]  # eq. 6, relative to heading
+        # both angles lie in (-pi, pi], so one shift wraps the difference
+        delta -= (2 * np.pi) * (delta > np.pi)
+        delta += (2 * np.pi) * (delta <= -np.pi)
         return m, inr, delta
 
     # -- sampling ------------------------------------------------------------------------
