@@ -23,6 +23,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from lmswarm import streams
+from lmswarm.codec import Codec, PacketError
 from lmswarm.config import Scenario
 from lmswarm.dynamics import rollout, step
 from lmswarm.filter import ParticleFilter
@@ -71,8 +72,16 @@ class AgentCore:
         self._current: dict[int, Psi] = {}  # peers' packets of this tick
         self._last: dict[int, Psi] = {}  # latest packet of each peer
         self._initial = {int(j): np.asarray(v, float) for j, v in (initial_states or {}).items()}
+        self._packets_seen: set[tuple[int, int]] = set()
+        self._history: list[tuple[int, int, tuple[float, float, float]]] = []
+        self.codec = Codec(self.model.L, scenario.comms.key_bytes)
+        self.window = scenario.comms.window
+        self.seq = 0
         self.fused = 0
-        self.duplicates = 0
+        self.duplicates = 0  # packets seen before (duplicated or replayed)
+        self.rejected = 0  # packets that failed to decode or authenticate
+        self.recovered = 0  # measurements fused from peers' redundancy windows
+        self.missed_plans = 0  # earlier agents' plans not in hand when this agent planned
 
     # -- events ------------------------------------------------------------------------------
     def start_tick(self, k: int, z: Measurement | None) -> None:
@@ -85,17 +94,33 @@ class AgentCore:
             self.outcome = self.model.quantize(z, float(self.s[2]))
             self._seen.add((self.id, self.k))
             self._pending.append((self.s[:3].copy(), self.outcome))
+            self._history.append((self.k, self.outcome, tuple(float(v) for v in self.s[:3])))
+
+    def receive_bytes(self, data: bytes) -> None:
+        """A packet off the wire: decoded strictly; a bad one is counted and dropped."""
+        try:
+            psi = self.codec.decode(data)
+        except PacketError:
+            self.rejected += 1
+            return
+        self.receive(psi)
 
     def receive(self, psi: Psi) -> None:
         if psi.sender == self.id:
             return
-        key = (psi.sender, psi.tick)
-        if key in self._seen:
+        if (psi.sender, psi.tick) in self._packets_seen:
             self.duplicates += 1
             return
-        self._seen.add(key)
-        if psi.outcome is not None:
+        self._packets_seen.add((psi.sender, psi.tick))
+        # each (sender, tick) measurement is fused once, from its packet or a later window
+        if psi.outcome is not None and (psi.sender, psi.tick) not in self._seen:
+            self._seen.add((psi.sender, psi.tick))
             self._pending.append((np.asarray(psi.state[:3], dtype=float), int(psi.outcome)))
+        for t, o, pose in psi.window:
+            if (psi.sender, t) not in self._seen:
+                self._seen.add((psi.sender, t))
+                self._pending.append((np.asarray(pose, dtype=float), int(o)))
+                self.recovered += 1
         last = self._last.get(psi.sender)
         if last is None or psi.tick > last.tick:
             self._last[psi.sender] = psi
@@ -135,7 +160,19 @@ class AgentCore:
 
     # -- internals -----------------------------------------------------------------------------
     def _packet(self) -> Psi:
-        return Psi(self.id, self.k, self.outcome, tuple(float(v) for v in self.s), self.plan)
+        window = (
+            tuple(h for h in self._history if h[0] < self.k)[-self.window :] if self.window else ()
+        )
+        self.seq += 1
+        return Psi(
+            self.id,
+            self.k,
+            self.outcome,
+            tuple(float(v) for v in self.s),
+            self.plan,
+            seq=self.seq - 1,
+            window=window,
+        )
 
     def _fuse(self) -> None:
         if not self._pending:
@@ -176,15 +213,30 @@ class AgentCore:
         return tuple(int(a) for a in A[c])
 
     def _fixed_poses(self) -> np.ndarray:
-        """Poses of the plans broadcast this tick by the agents before this one (eq. 14)."""
+        """Poses of the plans of the agents before this one this tick (eq. 14).
+
+        A plan that has not arrived is predicted (``comms.predict``): ``shift`` flies the
+        agent's last received plan on from where it should be now, padded with straight
+        flight; ``straight`` flies straight from there; ``none`` leaves the agent out.
+        """
         mine = self.order.index(self.id)
+        T = self.sc.planner.horizon
         poses = [np.empty((0, 3))]
         for j in self.order[:mine]:
             psi = self._current.get(j)
             if psi is not None and psi.plan:
-                poses.append(
-                    rollout(np.asarray(psi.state), np.array([psi.plan]), self.sc.dynamics)[0, :, :3]
-                )
+                s, plan = np.asarray(psi.state, dtype=float), psi.plan
+            else:
+                self.missed_plans += 1
+                mode = self.sc.comms.predict
+                last = self._last.get(j)
+                if mode == "none" or (last is None and j not in self._initial):
+                    continue
+                s = self._state_of(j)
+                lag = self.k - last.tick if last is not None else 0
+                rest = last.plan[lag:] if (last is not None and mode == "shift") else ()
+                plan = (tuple(rest) + (0,) * T)[:T]
+            poses.append(rollout(s, np.array([plan]), self.sc.dynamics)[0, :, :3])
         return np.concatenate(poses)
 
     def _state_of(self, j: int) -> np.ndarray:
@@ -192,8 +244,8 @@ class AgentCore:
         if j == self.id:
             return self.s
         psi = self._current.get(j) or self._last.get(j)
-        if psi is None:
-            return self._initial[j]
+        if psi is None:  # never heard from: straight on from its initial state
+            psi = Psi(j, 0, None, tuple(self._initial[j]))
         s = np.asarray(psi.state, dtype=float)
         for t in range(self.k - psi.tick):
             s = step(s, psi.plan[t] if t < len(psi.plan) else 0, self.sc.dynamics)

@@ -35,6 +35,17 @@ def _scenario_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--horizon", type=int, metavar="T", help="planning horizon")
     p.add_argument("--fov", type=float, metavar="DEG", help="seeker half field of view, degrees")
     p.add_argument("--bits", type=int, metavar="K", help="quantizer bits per component")
+    p.add_argument(
+        "--netem",
+        metavar="PRESET|FILE",
+        help="link model: a preset (perfect, lossy-10, bursty, ...) or a TOML file",
+    )
+    p.add_argument(
+        "--window",
+        type=int,
+        metavar="M",
+        help="redundancy window: earlier measurements repeated in each packet",
+    )
     p.add_argument("--out", metavar="DIR", help="write results into DIR")
     p.add_argument("--quiet", action="store_true", help="no progress output")
 
@@ -55,7 +66,46 @@ def build_scenario(a: argparse.Namespace) -> Scenario:
     put("scenario", "n_steps", a.steps)
     put("seeker", "fov_deg", a.fov)
     put("quantizer", "bits", a.bits)
-    return sc.replace(**over) if over else sc
+    put("comms", "netem", a.netem)
+    put("comms", "window", a.window)
+    sc = sc.replace(**over) if over else sc
+    try:  # TEMPORARY until netem lands
+        from netem import load_netem
+    except ImportError:
+        return sc
+    load_netem(sc.comms.netem)  # a bad preset or file fails here, in one line
+    return sc
+
+
+def _fmt_comms(d: dict) -> str | None:
+    """Link counters and what each agent missed, or None when nothing was counted."""
+    links = d.get("links")
+    if not links:
+        return None
+    keys = (
+        "sent",
+        "delivered",
+        "lost",
+        "duplicated",
+        "corrupted",
+        "queue_dropped",
+        "late",
+        "out_of_range",
+    )
+    parts = [f"{k.replace('_', '-')} {links[k]}" for k in keys if k in links]
+    out = ["links: " + ", ".join(parts)]
+    for label, key in (
+        ("missed plans", "missed_plans"),
+        ("missed measurements", "missed_measurements"),
+        ("recovered from windows", "recovered"),
+        ("rejected packets", "rejected"),
+    ):
+        v = d.get(key) if key in d else d.get(key + "_per_run")
+        if v is not None:
+            vals = " ".join(f"{x:g}" for x in v)
+            suffix = " (mean per run)" if key not in d else ""
+            out.append(f"{label} per agent{suffix}: {vals}")
+    return "\n".join(out)
 
 
 def _fmt_summary(d: dict) -> str:
@@ -85,6 +135,9 @@ def cmd_simulate(a: argparse.Namespace) -> int:
     res = simulate(sc, a.seed, progress=lambda k, K: bar.update())
     s = res.summary()
     print(_fmt_summary(s))
+    comms = _fmt_comms(s)
+    if comms:
+        print(comms)
     if a.out:
         out = Path(a.out)
         out.mkdir(parents=True, exist_ok=True)
@@ -154,8 +207,12 @@ def cmd_montecarlo(a: argparse.Namespace) -> int:
     if p.method in PAPER_TABLE2:
         e, es, r, rs = PAPER_TABLE2[p.method]
         print(f"{'paper ' + p.method:24s}{e:14.4f}{es:12.4f}{r:12.2f}{rs:10.2f}")
+    comms = _fmt_comms(s)
+    if comms:
+        print(comms)
+    new = s["runs"] - s["resumed"]
     print(
-        f"{s['runs']} runs in {time.monotonic() - t0:.0f} s; decision "
+        f"{new} runs in {time.monotonic() - t0:.0f} s ({s['resumed']} resumed); decision "
         f"{s['decision_ms_median']:.1f} ms median; wrote {out}/summary.json, runs.csv, "
         "curves.npz, fig3.png"
     )

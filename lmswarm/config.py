@@ -196,6 +196,48 @@ class PlannerConfig:
         )
 
 
+@dataclass(frozen=True, slots=True)
+class CommsConfig:
+    """What agents put on the air (the link itself is a netem configuration)."""
+
+    window: int = 0  # m: earlier own measurements repeated in every packet
+    key: str = ""  # swarm key for packet authentication (HMAC-SHA256); empty = none
+    netem: str = "perfect"  # netem preset name or TOML file for the simulator's links
+    predict: str = "shift"  # stand-in for a missing plan: "shift", "straight" or "none"
+
+    def __post_init__(self) -> None:
+        _check(
+            isinstance(self.window, int) and 0 <= self.window <= 16, "comms.window must be 0..16"
+        )
+        _check(
+            self.predict in ("shift", "straight", "none"),
+            f"comms.predict must be 'shift', 'straight' or 'none', not {self.predict!r}",
+        )
+
+    @property
+    def key_bytes(self) -> bytes | None:
+        return self.key.encode() if self.key else None
+
+
+@dataclass(frozen=True, slots=True)
+class TimingConfig:
+    """The virtual clock of the simulator (and the wall clock of real agents)."""
+
+    tick_s: float = 1.0  # tick period
+    deadline_s: float = 0.1  # agent i plans at the latest at tick start + (i + 1) * deadline_s
+    compute: str = "constant"  # planning time model: "constant" or "measured"
+    compute_s: float = 0.01  # planning time under "constant"
+
+    def __post_init__(self) -> None:
+        _check(self.tick_s > 0, "timing.tick_s must be > 0")
+        _check(self.deadline_s > 0, "timing.deadline_s must be > 0")
+        _check(
+            self.compute in ("constant", "measured"),
+            f"timing.compute must be 'constant' or 'measured', not {self.compute!r}",
+        )
+        _check(self.compute_s >= 0, "timing.compute_s must be >= 0")
+
+
 def _default_starts() -> tuple[tuple[float, float], ...]:
     return ((-500.0, -480.0), (-600.0, -600.0), (-500.0, -720.0), (-400.0, -600.0))
 
@@ -238,6 +280,8 @@ SECTIONS = {
     "prior": PriorConfig,
     "filter": FilterConfig,
     "planner": PlannerConfig,
+    "comms": CommsConfig,
+    "timing": TimingConfig,
 }
 
 
@@ -252,6 +296,8 @@ class Scenario:
     prior: PriorConfig = field(default_factory=PriorConfig)
     filter: FilterConfig = field(default_factory=FilterConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
+    comms: CommsConfig = field(default_factory=CommsConfig)
+    timing: TimingConfig = field(default_factory=TimingConfig)
 
     def __post_init__(self) -> None:
         a = self.dynamics.area

@@ -28,8 +28,7 @@ from lmswarm.resampling import systematic
 from lmswarm.seeker import SeekerModel
 
 
-def _outcome_entropy(Pr: np.ndarray, Pb: np.ndarray, Hr: np.ndarray, Hb: np.ndarray
-                     ) -> np.ndarray:
+def _outcome_entropy(Pr: np.ndarray, Pb: np.ndarray, Hr: np.ndarray, Hb: np.ndarray) -> np.ndarray:
     """Entropy of each particle's outcome distribution, ``(..., N)``.
 
     H = -sum_ab Pr_a Pb_b log(Pr_a Pb_b) - p_nd log p_nd = Hr sum(Pb) + Hb sum(Pr) + h(p_nd),

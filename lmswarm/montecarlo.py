@@ -16,7 +16,7 @@ import sys
 import time
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -47,6 +47,7 @@ class RunRow:
     decision_ms: float
     wall_s: float
     curves: dict[str, np.ndarray]
+    counters: dict[str, Any] = field(default_factory=dict)
 
 
 def _row_from_npz(path: Path) -> RunRow:
@@ -60,6 +61,7 @@ def _row_from_npz(path: Path) -> RunRow:
             decision_ms=float(np.median(z["decision_s"]) * 1e3),
             wall_s=float(z["wall_s"]),
             curves={"rmse": z["rmse"].copy(), "entropy_mean": ent, "crb": z["crb"].copy()},
+            counters=json.loads(str(z["counters_json"])) if "counters_json" in z else {},
         )
 
 
@@ -162,9 +164,10 @@ def run_montecarlo(
                     f.cancel()
                 raise
     rows = [
-        _row_from_npz(p) for _, p in sorted(_done_runs(folder, digest, seed).items()) if _ < runs
+        _row_from_npz(p) for r, p in sorted(_done_runs(folder, digest, seed).items()) if r < runs
     ]
-    return write_outputs(scenario, rows, out, seed, time.monotonic() - t0)
+    wall = time.monotonic() - t0
+    return write_outputs(scenario, rows, out, seed, wall, resumed=runs - len(todo))
 
 
 def _finite(v: Any) -> Any:
@@ -202,16 +205,43 @@ def summarize(rows: list[RunRow]) -> dict[str, Any]:
         "crb_sqrt_mean": float(cr[fin].mean()) if fin.any() else float("inf"),
         "efficiency": float(np.sqrt(np.mean(rm**2)) / crb_rms) if fin.any() else float("nan"),
         "decision_ms_median": float(np.median([r.decision_ms for r in rows])),
+        **_comm_summary(rows),
+    }
+
+
+def _comm_summary(rows: list[RunRow]) -> dict[str, Any]:
+    """Link counters summed over runs; missed plans and measurements per agent and run."""
+    have = [r.counters for r in rows if "links" in r.counters]
+    if not have:
+        return {}
+    links: dict[str, int] = {}
+    for c in have:
+        for k, v in c["links"].items():
+            links[k] = links.get(k, 0) + int(v)
+
+    def per_agent(key: str) -> list[float]:
+        return [float(v) for v in np.mean([c[key] for c in have], axis=0)]
+
+    return {
+        "links": links,
+        "missed_plans_per_run": per_agent("missed_plans"),
+        "missed_measurements_per_run": per_agent("missed_measurements"),
+        "recovered_per_run": per_agent("recovered"),
+        "rejected_per_run": per_agent("rejected"),
     }
 
 
 def write_outputs(
-    scenario: Scenario, rows: list[RunRow], out: Path, seed: int, wall_s: float
+    scenario: Scenario, rows: list[RunRow], out: Path, seed: int, wall_s: float, resumed: int = 0
 ) -> dict[str, Any]:
-    """Write runs.csv, curves.npz, summary.json and fig3.png; return the summary."""
+    """Write runs.csv, curves.npz, summary.json and fig3.png; return the summary.
+
+    ``wall_s`` is this invocation's wall time; ``resumed`` runs were found already done.
+    """
     summary = {
         **summarize(rows),
         "wall_s": wall_s,
+        "resumed": resumed,
         "seed": seed,
         "method": scenario.planner.method,
         "coordination": scenario.planner.coordination,

@@ -16,7 +16,9 @@ class Psi:
 
     sender : agent id; tick : k; outcome : quantized measurement at s_k (``None`` when the
     agent took none this tick, e.g. at k = 0); state : s_k = (x, y, phi, gamma);
-    plan : the action indices it will fly from s_k (empty on the final report).
+    plan : the action indices it will fly from s_k (empty on the final report);
+    seq : the sender's packet counter; window : the sender's earlier measurements
+    ``(tick, outcome, (x, y, phi))`` repeated so that receivers recover lost ones.
     """
 
     sender: int
@@ -24,3 +26,5 @@ class Psi:
     outcome: int | None
     state: tuple[float, float, float, float]
     plan: tuple[int, ...] = ()
+    seq: int = 0
+    window: tuple[tuple[int, int, tuple[float, float, float]], ...] = ()
