@@ -69,10 +69,8 @@ def build_scenario(a: argparse.Namespace) -> Scenario:
     put("comms", "netem", a.netem)
     put("comms", "window", a.window)
     sc = sc.replace(**over) if over else sc
-    try:  # TEMPORARY until netem lands
-        from netem import load_netem
-    except ImportError:
-        return sc
+    from netem import load_netem
+
     load_netem(sc.comms.netem)  # a bad preset or file fails here, in one line
     return sc
 

@@ -126,7 +126,7 @@ class PriorConfig:
 class FilterConfig:
     """Particle filter (eqs. 17-19) with resample-move rejuvenation."""
 
-    particles: int = 1000
+    particles: int = 200
     resampler: str = "systematic"
     ess_threshold: float = 0.5  # resample when ESS < ess_threshold * N
     tempering: bool = True  # split a collapsing update into ESS-controlled stages

@@ -9,6 +9,9 @@ n_steps steps has n_steps decisions and n_steps measurements per agent.
 
 from __future__ import annotations
 
+import heapq
+import itertools
+import json
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -21,6 +24,7 @@ from lmswarm.agent import AgentCore
 from lmswarm.config import Scenario
 from lmswarm.metrics import crb_sqrt, fisher_information, gaussian_entropy, swarm_rmse
 from lmswarm.world import World
+from netem import Netem, NetemConfig, load_netem
 
 
 @dataclass
@@ -92,15 +96,29 @@ class RunResult:
             run=self.run,
             wall_s=self.wall_s,
             digest=self.scenario.digest(),
+            counters_json=json.dumps(self.counters),
             **arrays,
         )
         tmp.replace(path)
 
 
 def simulate(
-    scenario: Scenario, seed: int, run: int = 0, progress: Callable[[int, int], None] | None = None
+    scenario: Scenario,
+    seed: int,
+    run: int = 0,
+    progress: Callable[[int, int], None] | None = None,
+    netem: NetemConfig | None = None,
 ) -> RunResult:
-    """Run one seeded mission; same (scenario, seed, run) gives identical results."""
+    """Run one seeded mission; same (scenario, seed, run) gives identical results.
+
+    Packets travel as bytes through the netem link model (``netem``, default the scenario's
+    ``comms.netem``) on a virtual clock: tick k starts at k * tick_s; the agent in position q
+    of the coordination order plans once the tick's packets of the agents before it have
+    arrived, or at its deadline t_k + (q + 1) * deadline_s, whichever is first; it sends its
+    packet after its planning time (``timing.compute``); whatever arrives by the end of the
+    tick is fused then, later arrivals in the tick they arrive. ``perfect`` links deliver
+    everything at once, so the run equals lockstep perfect communication.
+    """
     t_start = time.perf_counter()
     sc = scenario
     world = World(sc, seed, run)
@@ -109,6 +127,8 @@ def simulate(
     order = list(range(n))
     init = {i: s0[i] for i in range(n)}
     agents = [AgentCore(i, sc, s0[i], seed, order, run, init) for i in range(n)]
+    net = Netem(netem if netem is not None else load_netem(sc.comms.netem), n, seed, run)
+    tm = sc.timing
 
     states = np.zeros((K + 1, n, 4))
     est = np.zeros((K + 1, n, 2))
@@ -117,25 +137,48 @@ def simulate(
     decision_s = np.zeros((K, n))
     outcomes = np.full((K + 1, n), -1, dtype=np.int32)
     J = np.zeros((K + 1, 3, 3))
+    inbox: list[list] = [[] for _ in range(n)]  # heaps of (t_arrival, n, sender, tick, bytes)
+    counter = itertools.count()
+
+    def deliver(i: int, t: float) -> None:
+        box = inbox[i]
+        while box and box[0][0] <= t:
+            t_arr, _, sender, tick, data = heapq.heappop(box)
+            if t_arr > (tick + 1) * tm.tick_s:
+                net.mark_late(sender, i)
+            agents[i].receive_bytes(data)
 
     for k in range(K + 1):
+        t0 = k * tm.tick_s
         for i, ag in enumerate(agents):
             states[k, i] = ag.s
             ag.start_tick(k, world.measure(i, k, ag.s) if k >= 1 else None)
             if ag.outcome is not None:
                 outcomes[k, i] = ag.outcome
-        sent = []
-        for i in order:  # coordinate descent: i hears 1..i-1 before it plans (eq. 14)
-            for psi in sent:
-                agents[i].receive(psi)
-            psi = agents[i].decide() if k < K else agents[i].report()
+        first: dict[tuple[int, int], float] = {}  # first arrival of this tick's packet j -> i
+        positions = states[k, :, :2]
+        for q, i in enumerate(order):  # coordinate descent: i hears 1..i-1 first (eq. 14)
+            ag = agents[i]
             if k < K:
+                arr = [first.get((j, i), np.inf) for j in order[:q]]
+                t_plan = min(t0 + (q + 1) * tm.deadline_s, max([t0, *arr]))
+                deliver(i, t_plan)
+                psi = ag.decide()
                 plans[k, i, : len(psi.plan)] = psi.plan[:T]
-                decision_s[k, i] = agents[i].decision_time
-            sent.append(psi)
+                decision_s[k, i] = ag.decision_time
+                c = ag.decision_time if tm.compute == "measured" else tm.compute_s
+                t_send = t_plan + c
+            else:
+                deliver(i, t0)
+                psi = ag.report()
+                t_send = t0
+            others = [j for j in order if j != i]
+            for d in net.send(t_send, i, ag.codec.encode(psi), others, positions):
+                heapq.heappush(inbox[d.receiver], (d.t_arrival, next(counter), i, k, d.data))
+                key = (i, d.receiver)
+                first[key] = min(first.get(key, np.inf), d.t_arrival)
         for i in order:  # the rest of the tick's packets
-            for psi in sent[order.index(i) + 1 :]:
-                agents[i].receive(psi)
+            deliver(i, t0 + tm.tick_s)
             agents[i].end_tick()
             est[k, i], cov[k, i] = agents[i].estimate()
         if progress is not None:
@@ -166,5 +209,12 @@ def simulate(
         counters={
             "resamples": int(sum(a.pf.n_resample for a in agents)),
             "mh_acceptance": float(np.mean([a.pf.accepted for a in agents])),
+            "links": net.totals(),
+            "missed_plans": [a.missed_plans for a in agents],
+            # peers' measurements (ticks 1..K) never fused by the end of the run
+            "missed_measurements": [(n - 1) * K - (a.fused - K) for a in agents],
+            "recovered": [a.recovered for a in agents],
+            "rejected": [a.rejected for a in agents],
+            "duplicates": [a.duplicates for a in agents],
         },
     )

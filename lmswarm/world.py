@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from lmswarm import streams
+from lmswarm.angles import wrap
 from lmswarm.config import Scenario
 from lmswarm.seeker import Measurement, SeekerModel
 
@@ -34,4 +35,4 @@ class World:
             yaw = np.array(sc.yaw0[:n], dtype=float)
         else:
             yaw = streams.generator(self.seed, self.run, streams.SCENARIO).uniform(0, 2 * np.pi, n)
-        return np.column_stack([starts, yaw, np.full(n, self.sc.dynamics.fuel0)])
+        return np.column_stack([starts, wrap(yaw), np.full(n, self.sc.dynamics.fuel0)])

@@ -95,6 +95,7 @@ def test_bad_values_are_one_line(args, capsys):
 def test_console_script_bad_option_has_no_traceback():
     r = subprocess.run(
         [sys.executable, "-m", "lmswarm.cli", "simulate", "--method", "bogus"],
+        check=False,
         capture_output=True,
         text=True,
         timeout=60,
