@@ -68,7 +68,7 @@ class AgentCore:
         self.decision_time = 0.0
         self._action: int | None = None
         self._seen: set[tuple[int, int]] = set()
-        self._pending: list[tuple[np.ndarray, int]] = []
+        self._pending: list[tuple[int, int, np.ndarray, int]] = []  # (tick, sender, pose, o)
         self._current: dict[int, Psi] = {}  # peers' packets of this tick
         self._last: dict[int, Psi] = {}  # latest packet of each peer
         self._initial = {int(j): np.asarray(v, float) for j, v in (initial_states or {}).items()}
@@ -93,17 +93,18 @@ class AgentCore:
         else:
             self.outcome = self.model.quantize(z, float(self.s[2]))
             self._seen.add((self.id, self.k))
-            self._pending.append((self.s[:3].copy(), self.outcome))
+            self._pending.append((self.k, self.id, self.s[:3].copy(), self.outcome))
             self._history.append((self.k, self.outcome, tuple(float(v) for v in self.s[:3])))
 
-    def receive_bytes(self, data: bytes) -> None:
-        """A packet off the wire: decoded strictly; a bad one is counted and dropped."""
+    def receive_bytes(self, data: bytes) -> Psi | None:
+        """A packet off the wire: decoded strictly; a bad one is counted and dropped (None)."""
         try:
             psi = self.codec.decode(data)
         except PacketError:
             self.rejected += 1
-            return
+            return None
         self.receive(psi)
+        return psi
 
     def receive(self, psi: Psi) -> None:
         if psi.sender == self.id:
@@ -115,11 +116,12 @@ class AgentCore:
         # each (sender, tick) measurement is fused once, from its packet or a later window
         if psi.outcome is not None and (psi.sender, psi.tick) not in self._seen:
             self._seen.add((psi.sender, psi.tick))
-            self._pending.append((np.asarray(psi.state[:3], dtype=float), int(psi.outcome)))
+            pose = np.asarray(psi.state[:3], dtype=float)
+            self._pending.append((psi.tick, psi.sender, pose, int(psi.outcome)))
         for t, o, pose in psi.window:
             if (psi.sender, t) not in self._seen:
                 self._seen.add((psi.sender, t))
-                self._pending.append((np.asarray(pose, dtype=float), int(o)))
+                self._pending.append((t, psi.sender, np.asarray(pose, dtype=float), int(o)))
                 self.recovered += 1
         last = self._last.get(psi.sender)
         if last is None or psi.tick > last.tick:
@@ -177,8 +179,11 @@ class AgentCore:
     def _fuse(self) -> None:
         if not self._pending:
             return
-        poses = np.array([p for p, _ in self._pending])
-        outcomes = np.array([o for _, o in self._pending], dtype=np.int64)
+        # a canonical order (tick, sender), so the same set of arrivals gives the same floats
+        # whatever order the network delivered them in
+        batch = sorted(self._pending, key=lambda e: (e[0], e[1]))
+        poses = np.array([e[2] for e in batch])
+        outcomes = np.array([e[3] for e in batch], dtype=np.int64)
         self._pending = []
         self.pf.update(poses, outcomes)  # eq. 19 over every measurement that arrived
         self.fused += outcomes.size

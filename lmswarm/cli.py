@@ -99,7 +99,7 @@ def _fmt_comms(d: dict) -> str | None:
         ("rejected packets", "rejected"),
     ):
         v = d.get(key) if key in d else d.get(key + "_per_run")
-        if v is not None:
+        if v is not None and any(v):
             vals = " ".join(f"{x:g}" for x in v)
             suffix = " (mean per run)" if key not in d else ""
             out.append(f"{label} per agent{suffix}: {vals}")
@@ -217,6 +217,172 @@ def cmd_montecarlo(a: argparse.Namespace) -> int:
     return 0
 
 
+_PASS = (
+    ("scenario", "--scenario"),
+    ("seed", "--seed"),
+    ("method", "--method"),
+    ("coordination", "--coordination"),
+    ("particles", "--particles"),
+    ("agents", "--agents"),
+    ("steps", "--steps"),
+    ("horizon", "--horizon"),
+    ("fov", "--fov"),
+    ("bits", "--bits"),
+    ("netem", "--netem"),
+    ("window", "--window"),
+)
+
+
+def _zenoh_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--swarm", default="default", help="swarm name in the key space")
+    p.add_argument(
+        "--listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable)",
+    )
+    p.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="Zenoh endpoint to connect to (repeatable)",
+    )
+    p.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 config to start from")
+
+
+def _zconf(a: argparse.Namespace):
+    from agents.zconf import make_config
+
+    try:
+        return make_config(a.listen, a.connect, a.zenoh_config)
+    except Exception as e:  # zenoh reports bad endpoints or files as plain exceptions
+        raise ConfigError(f"zenoh configuration: {e}") from None
+
+
+def _graceful_sigterm() -> None:
+    import signal
+
+    def stop(_signum, _frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, stop)
+
+
+def _write_run(res, sc: Scenario, out: Path, plot: bool, extra: dict | None = None) -> list[str]:
+    from lmswarm.montecarlo import write_json
+
+    out.mkdir(parents=True, exist_ok=True)
+    res.save(out / "result.npz")
+    s = res.summary()
+    p = sc.planner
+    summary = {
+        "runs": 1,
+        "rmse_mean": s["rmse"],
+        "rmse_sd": 0.0,
+        "entropy_mean": s["entropy"],
+        "entropy_sd": 0.0,
+        "crb_sqrt_mean": s["crb_sqrt"],
+        "efficiency": s["efficiency"],
+        "wall_s": s["wall_s"],
+        "method": p.method,
+        "coordination": p.coordination,
+        "particles": sc.filter.particles,
+        "scenario_digest": sc.digest(),
+        **s,
+        **(extra or {}),
+    }
+    write_json(out / "summary.json", summary)
+    written = ["result.npz", "summary.json"]
+    if plot:
+        from lmswarm.plots import fig2
+
+        fig2(res, out / "fig2.png")
+        written.append("fig2.png")
+    return [str(out / w) for w in written]
+
+
+def cmd_world(a: argparse.Namespace) -> int:
+    import zenoh
+
+    from agents.world_proc import WorldProcess
+    from lmswarm.montecarlo import Progress
+
+    sc = build_scenario(a)
+    conf = _zconf(a)
+    _graceful_sigterm()
+    n = sc.scenario.agents
+    bar = Progress(sc.scenario.n_steps + 1, label="ticks", quiet=a.quiet)
+    try:
+        with zenoh.open(conf) as session:
+            w = WorldProcess(session, sc, a.seed, n, a.swarm)
+            try:
+                res = w.run(a.pace, a.period, a.wait, progress=lambda k, K: bar.update())
+            finally:
+                w.close()
+    except RuntimeError as e:
+        print(f"lmswarm world: {e}", file=sys.stderr)
+        return 1
+    s = res.summary()
+    print(_fmt_summary(s))
+    comms = _fmt_comms(s)
+    if comms:
+        print(comms)
+    lost = s.get("lost_agents")
+    if lost:
+        print("lost agents: " + ", ".join(f"{i} at tick {v['tick']}" for i, v in lost.items()))
+    if a.out:
+        print("wrote " + ", ".join(_write_run(res, sc, Path(a.out), a.plot)))
+    return 0
+
+
+def cmd_agent(a: argparse.Namespace) -> int:
+    from agents.agent_proc import main as agent_main
+    from netem import load_netem
+
+    sc = build_scenario(a)
+    if not 0 <= a.id < sc.scenario.agents:
+        raise ConfigError(f"--id must be in 0..{sc.scenario.agents - 1}")
+    conf = _zconf(a)
+    _graceful_sigterm()
+    return agent_main(
+        sc, a.seed, a.id, sc.scenario.agents, a.swarm, conf, load_netem(sc.comms.netem)
+    )
+
+
+def cmd_swarm(a: argparse.Namespace) -> int:
+    from agents.launcher import run_swarm
+
+    sc = build_scenario(a)  # validate everything here, before any process starts
+    passthrough: list[str] = []
+    for attr, flag in _PASS:
+        v = getattr(a, attr)
+        if v is not None:
+            passthrough += [flag, str(v)]
+    out = Path(a.out or "results/swarm")
+    p = sc.planner
+    print(
+        f"lmswarm swarm: {sc.scenario.agents} agent processes + world over Zenoh on "
+        f"127.0.0.1, {p.method}, {a.pace} pacing, netem {sc.comms.netem}, seed {a.seed}, "
+        f"swarm {a.swarm}",
+        flush=True,
+    )
+    return run_swarm(
+        passthrough, sc.scenario.agents, a.swarm, out, a.pace, a.period, a.plot, a.quiet, a.wait
+    )
+
+
+def cmd_watch(a: argparse.Namespace) -> int:
+    from agents.watch import watch
+    from lmswarm.codec import Codec
+
+    sc = load_scenario(a.scenario)  # the codec (quantizer levels, swarm key) of the run
+    conf = _zconf(a)
+    _graceful_sigterm()
+    return watch(conf, a.swarm, Codec(sc.quantizer.levels, sc.comms.key_bytes), a.once, a.timeout)
+
+
 def make_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="lmswarm",
@@ -237,6 +403,43 @@ def make_parser() -> argparse.ArgumentParser:
         help="worker processes (default: all cores)",
     )
     p.set_defaults(func=cmd_montecarlo)
+    for name, func, helptext in (
+        ("swarm", cmd_swarm, "the world and N agent processes over Zenoh on loopback"),
+        ("world", cmd_world, "the world process alone (for runs across machines)"),
+        ("agent", cmd_agent, "one agent process alone (for runs across machines)"),
+    ):
+        p = sub.add_parser(name, help=helptext)
+        _scenario_args(p)
+        if name != "agent":
+            p.add_argument(
+                "--pace",
+                choices=("barrier", "realtime"),
+                default="barrier",
+                help="barrier: a tick ends when every live agent reported; realtime: fixed period",
+            )
+            p.add_argument("--period", type=float, default=1.0, help="realtime tick period, s")
+            p.add_argument(
+                "--wait", type=float, default=30.0, help="seconds to wait for the agents to appear"
+            )
+            p.add_argument("--plot", action="store_true", help="write fig2.png")
+        if name == "agent":
+            p.add_argument("--id", type=int, required=True, help="agent id, 0..N-1")
+        if name == "swarm":
+            p.add_argument("--swarm", default=f"run{os.getpid()}", help="swarm name")
+        else:
+            _zenoh_args(p)
+        p.set_defaults(func=func)
+    p = sub.add_parser("watch", help="show a running swarm live (read-only Zenoh observer)")
+    _zenoh_args(p)
+    p.add_argument("--scenario", metavar="FILE", help="the run's TOML scenario, for its codec")
+    p.add_argument("--once", action="store_true", help="print one block after the first tick")
+    p.add_argument(
+        "--timeout",
+        type=float,
+        metavar="S",
+        help="exit (code 1) after S seconds without any message (default: wait forever)",
+    )
+    p.set_defaults(func=cmd_watch)
     return ap
 
 

@@ -1,0 +1,270 @@
+"""The real swarm: world and agent processes over Zenoh on 127.0.0.1 (no mocks)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agents import protocol as P
+from agents.launcher import free_ports
+from agents.zconf import make_config
+from lmswarm.codec import Codec
+from lmswarm.config import Scenario
+from lmswarm.packets import Psi
+from lmswarm.simulator import simulate
+
+pytestmark = pytest.mark.zenoh
+CLI = [sys.executable, "-m", "lmswarm.cli"]
+FAST = ["--particles", "60", "--quiet"]
+
+
+def _children_of(pid: int) -> list[int]:
+    kids = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                stat = (d / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                kids.append(int(d.name))
+    return kids
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    stat = Path(f"/proc/{pid}/stat")
+    return stat.exists() and stat.read_text().rsplit(")", 1)[1].split()[0] != "Z"
+
+
+class Swarm:
+    """World and agents started by hand, so a test can kill one; all stopped at the end."""
+
+    def __init__(self, tmp: Path, n: int, args: list[str], swarm: str):
+        self.ports = free_ports(n + 1)
+        self.ep = [f"tcp/127.0.0.1:{p}" for p in self.ports]
+        self.swarm = swarm
+        self.out = tmp / "out"
+        self.world = subprocess.Popen(
+            [
+                *CLI,
+                "world",
+                *args,
+                "--agents",
+                str(n),
+                "--swarm",
+                swarm,
+                "--listen",
+                self.ep[0],
+                "--out",
+                str(self.out),
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        self.agents = []
+        for i in range(n):
+            conn = [a for e in [self.ep[0], *self.ep[1 : i + 1]] for a in ("--connect", e)]
+            self.agents.append(
+                subprocess.Popen(
+                    [
+                        *CLI,
+                        "agent",
+                        "--id",
+                        str(i),
+                        *args,
+                        "--agents",
+                        str(n),
+                        "--swarm",
+                        swarm,
+                        "--listen",
+                        self.ep[i + 1],
+                        *conn,
+                    ],
+                    stdout=subprocess.DEVNULL,
+                    stderr=subprocess.PIPE,
+                    text=True,
+                )
+            )
+
+    def wait(self, timeout: float = 90) -> tuple[int, str, str]:
+        out, err = self.world.communicate(timeout=timeout)
+        return self.world.returncode, out, err
+
+    def stop(self) -> None:
+        for p in [self.world, *self.agents]:
+            if p.poll() is None:
+                p.kill()
+            p.wait(timeout=10)
+            for s in (p.stdout, p.stderr):
+                if s:
+                    s.close()
+
+
+@pytest.fixture
+def swarm_factory(tmp_path):
+    made = []
+
+    def make(n, args, name):
+        s = Swarm(tmp_path, n, args, name)
+        made.append(s)
+        return s
+
+    yield make
+    for s in made:
+        s.stop()
+
+
+def _observer(endpoint: str):
+    import zenoh
+
+    return zenoh.open(make_config(connect=[endpoint]))
+
+
+def test_swarm_over_zenoh_equals_the_simulator(tmp_path):
+    """perfect links + barrier pacing: identical trajectories and estimates."""
+    out = tmp_path / "sw"
+    r = subprocess.run(
+        [*CLI, "swarm", "--agents", "3", "--steps", "6", *FAST, "--seed", "2", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert r.returncode == 0, r.stderr
+    assert "final RMSE" in r.stdout
+    sim = simulate(
+        Scenario().replace(scenario={"agents": 3, "n_steps": 6}, filter={"particles": 60}), 2
+    )
+    with np.load(out / "result.npz") as z:
+        for k in ("states", "est", "cov", "plans", "outcomes", "particles"):
+            np.testing.assert_array_equal(z[k], getattr(sim, k), err_msg=k)
+        # normalized weights are recomputed in each process; SIMD sums may differ by an ulp
+        np.testing.assert_allclose(z["weights"], sim.weights, rtol=1e-12)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["links"]["lost"] == 0 and s["missed_plans"] == [0, 0, 0]
+
+
+def test_agent_killed_mid_run_the_rest_finish(swarm_factory):
+    sw = swarm_factory(3, ["--steps", "40", *FAST], "killtest")
+    ticks = []
+    seen = threading.Event()
+
+    def on_tick(sample):
+        k = P.parse_tick(sample.payload.to_bytes())[0]
+        ticks.append(k)
+        if k >= 5:
+            seen.set()
+
+    with _observer(sw.ep[0]) as obs:
+        sub = obs.declare_subscriber(P.key(sw.swarm, "tick"), on_tick)
+        assert seen.wait(60), "the swarm never reached tick 5"
+        sw.agents[1].send_signal(signal.SIGKILL)
+        rc, _, err = sw.wait()
+        sub.undeclare()
+    assert rc == 0, err
+    assert "agent 1 lost" in err
+    s = json.loads((sw.out / "summary.json").read_text())
+    lost = s["lost_agents"]["1"]
+    assert lost["tick"] >= 5
+    with np.load(sw.out / "result.npz") as z:
+        assert np.isfinite(z["est"][-1, [0, 2]]).all()  # the others finished
+        assert np.isnan(z["est"][-1, 1]).all()
+
+
+def test_garbage_and_forged_packets_are_rejected(swarm_factory, tmp_path):
+    scen = tmp_path / "keyed.toml"
+    scen.write_text('[comms]\nkey = "swarm secret"\n')
+    sw = swarm_factory(2, ["--steps", "30", *FAST, "--scenario", str(scen)], "forgetest")
+    forged_wrong_key = Codec(16, b"not the key")
+    forged_no_key = Codec(16)
+    started = threading.Event()
+
+    def on_tick(sample):
+        started.set()
+
+    with _observer(sw.ep[0]) as obs:
+        sub = obs.declare_subscriber(P.key(sw.swarm, "tick"), on_tick)
+        assert started.wait(60)
+        pubs = [obs.declare_publisher(P.key(sw.swarm, "psi", j)) for j in (0, 1, 9)]
+        rng = np.random.default_rng(0)
+        for n in range(40):
+            for pub in pubs:
+                pub.put(rng.bytes(int(rng.integers(0, 80))))
+                psi = Psi(0, n, 5, (1.0, 2.0, 0.0, 100.0), (0, 0, 0))
+                pub.put(forged_wrong_key.encode(psi))
+                pub.put(forged_no_key.encode(psi))
+            time.sleep(0.01)
+        rc, out, err = sw.wait()
+        for pub in pubs:
+            pub.undeclare()
+        sub.undeclare()
+    assert rc == 0, err
+    s = json.loads((sw.out / "summary.json").read_text())
+    assert min(s["rejected"]) > 0  # both agents counted rejects and kept going
+    assert "rejected packets per agent" in out
+
+
+def test_world_reports_agents_that_never_appear(tmp_path):
+    port = free_ports(1)[0]
+    r = subprocess.run(
+        [
+            *CLI,
+            "world",
+            "--agents",
+            "2",
+            "--wait",
+            "1",
+            "--quiet",
+            "--listen",
+            f"tcp/127.0.0.1:{port}",
+            "--swarm",
+            "nobody",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert r.returncode == 1
+    assert "agents never appeared" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_sigint_to_the_launcher_leaves_no_process(tmp_path):
+    p = subprocess.Popen(
+        [*CLI, "swarm", "--agents", "2", "--steps", "500", *FAST, "--out", str(tmp_path / "o")],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        deadline = time.monotonic() + 30
+        kids: list[int] = []
+        while time.monotonic() < deadline and len(kids) < 3:
+            kids = _children_of(p.pid)
+            time.sleep(0.1)
+        assert len(kids) == 3, "world and 2 agents should be running"
+        time.sleep(2.0)  # let them connect and start ticking
+        p.send_signal(signal.SIGINT)
+        rc = p.wait(timeout=30)
+        assert rc == 130
+        time.sleep(0.2)
+        assert not [k for k in kids if _alive(k)], "children left behind"
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+        p.stderr.close()
