@@ -231,7 +231,13 @@ def main(
     conf: zenoh.Config,
     netem_cfg: NetemConfig,
 ) -> int:
-    with zenoh.open(conf) as session:
+    try:
+        session = zenoh.open(conf)
+    except zenoh.ZError as e:
+        msg = str(e).split(" at /")[0]
+        print(f"lmswarm agent {agent_id}: cannot open the Zenoh session: {msg}", file=sys.stderr)
+        return 2
+    with session:
         proc = AgentProcess(session, sc, seed, agent_id, n_agents, swarm, netem_cfg)
         try:
             return proc.run()

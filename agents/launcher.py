@@ -82,6 +82,12 @@ def run_swarm(
     """Spawn and supervise the world and agents; returns the exit code."""
     ports = free_ports(n_agents + 1)
     world_ep = f"tcp/127.0.0.1:{ports[0]}"
+    if not quiet:
+        print(
+            f"lmswarm swarm: world at {world_ep} (lmswarm watch --swarm {swarm} "
+            f"--connect {world_ep})",
+            flush=True,
+        )
     agent_eps = [f"tcp/127.0.0.1:{p}" for p in ports[1:]]
     cli = [sys.executable, "-m", "lmswarm.cli"]
     kids = Children()

@@ -5,11 +5,14 @@ liveliness token, so the swarm does not know it is there): the world's clock
 ``lmswarm/<swarm>/tick``, the agents' instrumentation ``report/*``, their Psi packets
 ``psi/*`` and the liveliness tokens ``alive/**`` (with history, so tokens declared before the
 watch started are seen). Zenoh callbacks only put ``(kind, key, bytes)`` on a queue; the main
-thread folds them into a :class:`SwarmView` and renders.
+thread folds them into a :class:`SwarmView` and renders. Connecting to the world is enough:
+Zenoh's gossip then links the watch to every agent, since each agent listens. The swarm name
+must match the run's (``lmswarm swarm`` prints the name it generated).
 
 On a terminal the view is redrawn in place about four times a second. Otherwise one block is
-printed per tick, when the tick is complete (every agent in its order reported it, or the next
-tick arrived), so each block holds that tick's reports. The watch ends with exit code 0 when
+printed per tick, when the tick is complete (every agent in its order reported it, or
+``GRACE_S`` after the next tick arrived: a report can trail the world's next tick on the way
+here), so each block holds that tick's reports. The watch ends with exit code 0 when
 the world publishes its stop tick (or after the first block with ``once``), 1 after
 ``timeout`` seconds without any message, 130 on Ctrl-C or SIGTERM; the session is closed in
 every case.
@@ -31,28 +34,69 @@ from agents import protocol as P
 from lmswarm.codec import Codec, PacketError
 
 REFRESH_S = 0.25  # redraw period on a terminal
+GRACE_S = 0.25  # how long a tick's late reports may trail the next tick
 CLEAR = "\x1b[2J\x1b[H"  # ANSI: clear screen, cursor home
+
+
+@dataclass(frozen=True, slots=True)
+class Report:
+    """One agent's report of one tick, as shown."""
+
+    k: int
+    pose: tuple[float, float, float]  # x, y, heading (rad)
+    est: tuple[float, float]
+    sd: float  # sqrt(trace cov)
+    plan: tuple[int, ...]
+    decision_ms: float
+    links: dict[str, int]
+    missed_plans: int
+    rejected: int
 
 
 @dataclass
 class AgentView:
-    """What the watch knows about one agent."""
+    """What the watch knows about one agent.
+
+    Reports and Psi counts are kept per tick until that tick has been shown (``fold``): the
+    world's next tick can overtake an agent's report on the way to the watch, and a block for
+    tick k shows exactly what was known about ticks up to k.
+    """
 
     alive: bool | None = None  # None: no liveliness sample seen yet
     peers: int | None = None  # peers it saw in its last hello (before the run starts)
-    k: int | None = None  # tick of its last report
-    pose: tuple[float, float, float] | None = None  # x, y, heading (rad) from its report
-    xy: tuple[float, float] | None = None  # position from the world's last tick
-    est: tuple[float, float] | None = None
-    sd: float | None = None  # sqrt(trace cov)
-    plan: tuple[int, ...] = ()
-    decision_ms: float | None = None
-    links: dict[str, int] = field(default_factory=dict)
-    missed_plans: int = 0
-    rejected: int = 0
-    psi: int = 0  # Psi packets seen on its key
-    psi_bytes: int = 0
-    psi_bad: int = 0  # ...of which undecodable
+    xy: tuple[float, float] | None = None  # position from the world's last tick message
+    last: Report | None = None  # latest folded report
+    pending: dict[int, Report] = field(default_factory=dict)
+    psi_base: tuple[int, int, int] = (0, 0, 0)  # folded Psi packets, bytes, undecodable
+    psi_pending: dict[int, list[int]] = field(default_factory=dict)
+
+    def add_psi(self, k: int, size: int, bad: bool) -> None:
+        c = self.psi_pending.setdefault(k, [0, 0, 0])
+        c[0] += 1
+        c[1] += size
+        c[2] += int(bad)
+
+    def report_at(self, k: float) -> Report | None:
+        """The latest report of a tick <= k."""
+        best = self.last
+        for t, r in self.pending.items():
+            if t <= k and (best is None or t > best.k):
+                best = r
+        return best
+
+    def psi_at(self, k: float) -> tuple[int, int, int]:
+        n, b, bad = self.psi_base
+        for t, c in self.psi_pending.items():
+            if t <= k:
+                n, b, bad = n + c[0], b + c[1], bad + c[2]
+        return n, b, bad
+
+    def fold(self, k: float) -> None:
+        """Forget the per-tick detail of ticks <= k (keeping the totals)."""
+        self.last = self.report_at(k)
+        self.psi_base = self.psi_at(k)
+        self.pending = {t: r for t, r in self.pending.items() if t > k}
+        self.psi_pending = {t: c for t, c in self.psi_pending.items() if t > k}
 
 
 class SwarmView:
@@ -62,26 +106,51 @@ class SwarmView:
         self.swarm, self.codec = swarm, codec
         self.agents: dict[int, AgentView] = {}
         self.world_alive: bool | None = None
-        self.k: int | None = None  # current tick
-        self.order: list[int] = []
+        self.k: int | None = None  # latest tick (the stop tick at the end)
+        self.ticks: dict[int, tuple[list[int], float]] = {}  # unshown tick -> order, arrival
         self.stopped = False
-        self.ticks_seen = 0
+        self.t_stop: float | None = None
         self.bad_messages = 0  # tick or report payloads that did not parse
         self.t0 = time.monotonic()
 
     def agent(self, i: int) -> AgentView:
         return self.agents.setdefault(i, AgentView())
 
-    def complete(self) -> bool:
-        """Every agent in the current tick's order has reported that tick."""
-        if self.k is None or not self.order:
-            return False
-        return all(self.agent(i).k == self.k for i in self.order)
+    def complete(self, k: int) -> bool:
+        """Every agent in tick k's order has reported tick k."""
+        order = self.ticks[k][0] if k in self.ticks else []
+        return bool(order) and all(
+            (r := self.agent(i).report_at(k)) is not None and r.k == k for i in order
+        )
 
-    def feed(self, kind: str, key: str, data: bytes | None) -> None:
+    def overtaken_at(self, k: int) -> float | None:
+        """When a later tick (or the stop) arrived, or None."""
+        later = [t for kk, (_, t) in self.ticks.items() if kk > k]
+        if self.t_stop is not None:
+            later.append(self.t_stop)
+        return min(later) if later else None
+
+    def due(self, now: float, grace: float) -> list[int]:
+        """The oldest unshown ticks that are complete, or were overtaken ``grace`` s ago."""
+        out = []
+        for k in sorted(self.ticks):
+            t = self.overtaken_at(k)
+            if not (self.complete(k) or (t is not None and now - t >= grace)):
+                break
+            out.append(k)
+        return out
+
+    def shown(self, k: int) -> None:
+        """Tick k was shown: drop it and fold the detail of ticks <= k."""
+        self.ticks.pop(k, None)
+        for a in self.agents.values():
+            a.fold(k)
+
+    def feed(self, kind: str, key: str, data: bytes | None, now: float | None = None) -> None:
+        now = time.monotonic() if now is None else now
         try:
             if kind == "tick":
-                self._tick(data)
+                self._tick(data, now)
             elif kind == "report":
                 self._report(data)
             elif kind == "psi":
@@ -91,12 +160,13 @@ class SwarmView:
         except (ValueError, TypeError, KeyError, IndexError):
             self.bad_messages += 1
 
-    def _tick(self, data: bytes) -> None:
+    def _tick(self, data: bytes, now: float) -> None:
         k, order, positions, stop = P.parse_tick(data)
-        self.ticks_seen += 1
-        self.k, self.stopped = k, stop
-        if not stop:
-            self.order = order
+        self.k = k
+        if stop:
+            self.stopped, self.t_stop = True, now
+        else:
+            self.ticks[k] = (order, now)
         for i, p in positions.items():
             self.agent(i).xy = (float(p[0]), float(p[1]))
 
@@ -106,34 +176,31 @@ class SwarmView:
         if "hello" in r:
             a.peers = int(r["hello"])
             return
-        a.k = int(r["k"])
-        s = r["state"]
-        a.pose = (float(s[0]), float(s[1]), float(s[2]))
-        a.xy = (float(s[0]), float(s[1]))
-        a.est = (float(r["est"][0]), float(r["est"][1]))
-        cov = r["cov"]
-        a.sd = math.sqrt(max(float(cov[0]) + float(cov[3]), 0.0))
-        a.plan = tuple(int(u) for u in r["plan"])
-        a.decision_ms = 1000.0 * float(r["decision_s"])
-        c = r["counters"]
-        a.links = {str(n): int(v) for n, v in c.get("links", {}).items()}
-        a.missed_plans = int(c.get("missed_plans", 0))
-        a.rejected = int(c.get("rejected", 0))
+        s, cov, c = r["state"], r["cov"], r["counters"]
+        rep = Report(
+            k=int(r["k"]),
+            pose=(float(s[0]), float(s[1]), float(s[2])),
+            est=(float(r["est"][0]), float(r["est"][1])),
+            sd=math.sqrt(max(float(cov[0]) + float(cov[3]), 0.0)),
+            plan=tuple(int(u) for u in r["plan"]),
+            decision_ms=1000.0 * float(r["decision_s"]),
+            links={str(n): int(v) for n, v in c.get("links", {}).items()},
+            missed_plans=int(c.get("missed_plans", 0)),
+            rejected=int(c.get("rejected", 0)),
+        )
+        a.pending[rep.k] = rep
 
     def _psi(self, key: str, data: bytes) -> None:
         i = P.agent_id_from_key(key)
         if i is None:
             return
-        a = self.agent(i)
-        a.psi += 1
-        a.psi_bytes += len(data)
         try:
             psi = self.codec.decode(data)
         except PacketError:
-            a.psi_bad += 1
-            return
-        if psi.sender != i:  # decodable but published on another agent's key
-            a.psi_bad += 1
+            psi = None
+        bad = psi is None or psi.sender != i  # undecodable, or on another agent's key
+        k = psi.tick if psi is not None else (self.k or 0)
+        self.agent(i).add_psi(k, len(data), bad)
 
     def _alive(self, key: str, alive: bool) -> None:
         tail = key.rsplit("/", 1)[-1]
@@ -160,10 +227,13 @@ HEADER = (
 )
 
 
-def render(v: SwarmView, now: float | None = None) -> str:
-    """One block of text: a header line and one row per agent."""
+def render(v: SwarmView, k: int | None = None, now: float | None = None) -> str:
+    """One block of text for tick ``k`` (default: everything known): header, one row per agent."""
     now = time.monotonic() if now is None else now
-    if v.k is None:
+    upto = math.inf if k is None else k
+    if k is not None:
+        tick = f"tick {k}"
+    elif v.k is None:
         tick = "waiting for the first tick"
     elif v.stopped:
         tick = f"stopped after tick {v.k - 1}"
@@ -176,22 +246,24 @@ def render(v: SwarmView, now: float | None = None) -> str:
     ]
     for i in sorted(v.agents):
         a = v.agents[i]
-        x, y = a.pose[:2] if a.pose else (a.xy or (None, None))
-        hdg = math.degrees(a.pose[2]) % 360.0 if a.pose else None
-        ex, ey = a.est or (None, None)
-        plan = "".join(str(u) for u in a.plan[:8]) or "-"
-        links = a.links
-        dll = (
-            f"{links.get('delivered', 0)}/{links.get('lost', 0)}/{links.get('late', 0)}"
-            if links
-            else "-"
-        )
-        alive = _yes(a.alive)
+        r = a.report_at(upto)
+        n, nbytes, bad = a.psi_at(upto)
+        if r is not None:
+            (x, y, phi), (ex, ey) = r.pose, r.est
+            hdg, sd, dec, rk = math.degrees(phi) % 360.0, r.sd, r.decision_ms, str(r.k)
+            plan = "".join(str(u) for u in r.plan[:8]) or "-"
+            ln = r.links
+            dll = f"{ln.get('delivered', 0)}/{ln.get('lost', 0)}/{ln.get('late', 0)}"
+            miss, rej = str(r.missed_plans), str(r.rejected)
+        else:
+            x, y = a.xy or (None, None)
+            ex = ey = hdg = sd = dec = None
+            rk = plan = dll = miss = rej = "-"
         lines.append(
-            f"{i:>5} {alive:>5} {a.k if a.k is not None else '-':>4} {_f(x, '.1f', 8)} "
-            f"{_f(y, '.1f', 8)} {_f(hdg, '.1f', 6)} {_f(ex, '.1f', 8)} {_f(ey, '.1f', 8)} "
-            f"{_f(a.sd, '.2f', 7)} {plan:<8} {_f(a.decision_ms, '.1f', 7)} {dll:>13} "
-            f"{a.missed_plans:>4} {a.rejected:>4} {a.psi:>5} {a.psi_bytes:>7} {a.psi_bad:>4}"
+            f"{i:>5} {_yes(a.alive):>5} {rk:>4} {_f(x, '.1f', 8)} {_f(y, '.1f', 8)} "
+            f"{_f(hdg, '.1f', 6)} {_f(ex, '.1f', 8)} {_f(ey, '.1f', 8)} {_f(sd, '.2f', 7)} "
+            f"{plan:<8} {_f(dec, '.1f', 7)} {dll:>13} {miss:>4} {rej:>4} {n:>5} {nbytes:>7} "
+            f"{bad:>4}"
         )
     if v.bad_messages:
         lines.append(f"unparsable tick/report messages: {v.bad_messages}")
@@ -267,54 +339,46 @@ def _loop(
     print(f"lmswarm watch: watching swarm {view.swarm!r}", file=sys.stderr)
     last_msg = time.monotonic()
     next_draw = last_msg
-    printed: int | None = None  # last tick printed as a block (not on a terminal)
     world_said = False
-
-    def block() -> None:
-        nonlocal printed
-        out.write(render(view) + "\n\n")
-        out.flush()
-        printed = view.k
-
     while True:
         now = time.monotonic()
-        wait = next_draw - now if tty else REFRESH_S
+        wait = max(next_draw - now, 0.0) if tty else GRACE_S / 2
         if timeout is not None:
-            wait = min(wait, last_msg + timeout - now)
-        events = []
+            wait = min(wait, max(last_msg + timeout - now, 0.0))
+        got = False
         with contextlib.suppress(queue.Empty):
-            events.append(q.get(timeout=max(wait, 0.0)))
+            ev = q.get(timeout=wait)
             while True:
-                events.append(q.get_nowait())
+                got = True
+                view.feed(*ev)
+                ev = q.get_nowait()
         now = time.monotonic()
-        if events:
+        if got:
             last_msg = now
-        for kind, key, data in events:
-            if kind == "tick" and not tty and view.k is not None and printed != view.k:
-                block()  # the next tick (or the stop) ends the current one
-                if once:
-                    return 0
-            view.feed(kind, key, data)
-            if view.stopped:
-                break
-            if not tty and printed != view.k and view.complete():
-                block()
-                if once:
-                    return 0
         if view.world_alive and not world_said:
             world_said = True
             print(f"lmswarm watch: the world of swarm {view.swarm!r} is alive", file=sys.stderr)
-        if view.stopped:
-            if tty:
-                out.write(CLEAR + render(view) + "\n")
-            else:
+        if tty:
+            for k in list(view.ticks):
+                view.shown(k)
+            done = view.t_stop is not None and now - view.t_stop >= GRACE_S  # last reports in
+            if now >= next_draw or done:
+                out.write(CLEAR + render(view, now=now) + "\n")
+                out.flush()
+                next_draw = now + REFRESH_S
+            if done:
+                return 0
+        else:
+            for k in view.due(now, GRACE_S):
+                out.write(render(view, k, now) + "\n\n")
+                out.flush()
+                view.shown(k)
+                if once:
+                    return 0
+            if view.stopped and not view.ticks:
                 out.write(f"stop: the world ended the run after tick {view.k - 1}\n")
-            out.flush()
-            return 0
-        if tty and now >= next_draw:
-            out.write(CLEAR + render(view) + "\n")
-            out.flush()
-            next_draw = now + REFRESH_S
+                out.flush()
+                return 0
         if timeout is not None and now - last_msg >= timeout:
             print(f"lmswarm watch: no message for {timeout:g} s, giving up", file=sys.stderr)
             return 1

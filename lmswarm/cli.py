@@ -115,7 +115,7 @@ def _fmt_summary(d: dict) -> str:
 
 
 def cmd_simulate(a: argparse.Namespace) -> int:
-    from lmswarm.montecarlo import write_json
+    from lmswarm.montecarlo import Progress
     from lmswarm.simulator import simulate
 
     sc = build_scenario(a)
@@ -127,8 +127,6 @@ def cmd_simulate(a: argparse.Namespace) -> int:
         f"{sc.filter.particles} particles, T={p.horizon}, K={sc.quantizer.bits} bits, "
         f"seed {a.seed}"
     )
-    from lmswarm.montecarlo import Progress
-
     bar = Progress(sc.scenario.n_steps + 1, label="ticks", quiet=a.quiet)
     res = simulate(sc, a.seed, progress=lambda k, K: bar.update())
     s = res.summary()
@@ -137,32 +135,7 @@ def cmd_simulate(a: argparse.Namespace) -> int:
     if comms:
         print(comms)
     if a.out:
-        out = Path(a.out)
-        out.mkdir(parents=True, exist_ok=True)
-        res.save(out / "result.npz")
-        summary = {
-            "runs": 1,
-            "rmse_mean": s["rmse"],
-            "rmse_sd": 0.0,
-            "entropy_mean": s["entropy"],
-            "entropy_sd": 0.0,
-            "crb_sqrt_mean": s["crb_sqrt"],
-            "efficiency": s["efficiency"],
-            "wall_s": s["wall_s"],
-            "method": p.method,
-            "coordination": p.coordination,
-            "particles": sc.filter.particles,
-            "scenario_digest": sc.digest(),
-            **s,
-        }
-        write_json(out / "summary.json", summary)
-        written = ["result.npz", "summary.json"]
-        if a.plot:
-            from lmswarm.plots import fig2
-
-            fig2(res, out / "fig2.png")
-            written.append("fig2.png")
-        print(f"wrote {', '.join(str(out / w) for w in written)}")
+        print("wrote " + ", ".join(_write_run(res, sc, Path(a.out), a.plot)))
     elif a.plot:
         print("note: --plot needs --out DIR to write the figure", file=sys.stderr)
     return 0
@@ -252,13 +225,18 @@ def _zenoh_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 config to start from")
 
 
+def _first(e: BaseException) -> str:
+    """The message of a Zenoh error without its Rust source location."""
+    return str(e).split(" at /")[0].strip()
+
+
 def _zconf(a: argparse.Namespace):
     from agents.zconf import make_config
 
     try:
         return make_config(a.listen, a.connect, a.zenoh_config)
     except Exception as e:  # zenoh reports bad endpoints or files as plain exceptions
-        raise ConfigError(f"zenoh configuration: {e}") from None
+        raise ConfigError(f"zenoh configuration: {_first(e)}") from None
 
 
 def _graceful_sigterm() -> None:
@@ -324,6 +302,9 @@ def cmd_world(a: argparse.Namespace) -> int:
     except RuntimeError as e:
         print(f"lmswarm world: {e}", file=sys.stderr)
         return 1
+    except zenoh.ZError as e:
+        print(f"lmswarm world: cannot open the Zenoh session: {_first(e)}", file=sys.stderr)
+        return 2
     s = res.summary()
     print(_fmt_summary(s))
     comms = _fmt_comms(s)

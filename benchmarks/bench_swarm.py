@@ -1,0 +1,138 @@
+"""Tick time of the real swarm over Zenoh against its planning time, per number of agents.
+
+For each N: the world and N agent processes on 127.0.0.1, wired as ``lmswarm swarm`` wires
+them (each agent listens on its own port and connects to the world and to every agent before
+it), barrier pacing, perfect links, plus an observer session connected to the world that
+timestamps the arrivals of ``lmswarm/<swarm>/tick``. The run is started by hand rather than
+through ``lmswarm swarm`` because the launcher picks the world's port itself and does not
+print it. Tick k lasts from the arrival of tick k to that of tick k + 1 (k < K: the planning
+ticks). With sequential coordination a tick's planning path is the SUM of the agents'
+decision times (each plans after the ones before it), read from ``result.npz``
+``decision_s`` (K, n); overhead = median tick - median per-tick sum.
+
+Prints one JSON object per line: {"bench": "swarm_tick", "agents": N, "median_tick_ms": ...,
+"median_planning_ms": ..., "median_max_decision_ms": ..., "overhead_ms": ...}.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from agents import protocol as P
+from agents.launcher import free_ports
+from agents.zconf import make_config
+
+CLI = [sys.executable, "-m", "lmswarm.cli"]
+
+
+def _stop(procs: list[subprocess.Popen]) -> None:
+    for p in procs:
+        if p.poll() is None:
+            p.terminate()
+    for p in procs:
+        try:
+            p.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+def bench(n: int, steps: int, particles: int, seed: int, timeout: float) -> dict:
+    swarm = f"bench{n}"
+    ports = free_ports(n + 1)
+    ep = [f"tcp/127.0.0.1:{p}" for p in ports]
+    common = ["--agents", str(n), "--steps", str(steps), "--particles", str(particles)]
+    common += ["--seed", str(seed), "--swarm", swarm]
+    arrivals: dict[int, float] = {}
+    world_up = threading.Event()
+
+    def on_tick(sample: zenoh.Sample) -> None:  # only timestamps: never blocks
+        arrivals.setdefault(P.parse_tick(sample.payload.to_bytes())[0], time.perf_counter())
+
+    def on_alive(sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            world_up.set()
+
+    with tempfile.TemporaryDirectory(prefix="bench_swarm_") as tmp:
+        out = Path(tmp) / "out"
+        log = Path(tmp) / "world.log"
+        procs: list[subprocess.Popen] = []
+        try:
+            world = [*CLI, "world", *common, "--pace", "barrier", "--listen", ep[0]]
+            world += ["--out", str(out), "--quiet", "--wait", str(timeout)]
+            with log.open("w") as lf:
+                procs.append(
+                    subprocess.Popen(
+                        world, stdin=subprocess.DEVNULL, stdout=lf, stderr=subprocess.STDOUT
+                    )
+                )
+            with zenoh.open(make_config(connect=[ep[0]])) as obs:
+                subs = [
+                    obs.declare_subscriber(P.key(swarm, "tick"), on_tick),
+                    obs.liveliness().declare_subscriber(
+                        P.key(swarm, "alive", "world"), on_alive, history=True
+                    ),
+                ]
+                if not world_up.wait(timeout):
+                    raise RuntimeError(f"the world never came up: {log.read_text()}")
+                for i in range(n):
+                    conn = [a for e in ep[: i + 1] for a in ("--connect", e)]
+                    argv = [*CLI, "agent", "--id", str(i), *common, "--listen", ep[i + 1], *conn]
+                    procs.append(
+                        subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL)
+                    )
+                rc = procs[0].wait(timeout=2 * timeout + 10 * steps)
+                for s in subs:
+                    s.undeclare()
+            if rc != 0:
+                raise RuntimeError(f"the world exited with code {rc}: {log.read_text()}")
+            with np.load(out / "result.npz") as z:
+                decision_s = z["decision_s"]  # (K, n)
+            summary = json.loads((out / "summary.json").read_text())
+        finally:
+            _stop(procs)
+    ticks = [arrivals[k + 1] - arrivals[k] for k in range(steps) if {k, k + 1} <= arrivals.keys()]
+    if not ticks:
+        raise RuntimeError("the observer timed no tick")
+    median_tick = float(np.median(ticks))
+    planning = float(np.median(decision_s.sum(axis=1)))
+    return {
+        "bench": "swarm_tick",
+        "agents": n,
+        "steps": steps,
+        "particles": particles,
+        "ticks_timed": len(ticks),
+        "median_tick_ms": round(median_tick * 1e3, 2),
+        "median_planning_ms": round(planning * 1e3, 2),
+        "median_max_decision_ms": round(float(np.median(decision_s.max(axis=1))) * 1e3, 2),
+        "overhead_ms": round((median_tick - planning) * 1e3, 2),
+        "wall_s": summary.get("wall_s"),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--agents", type=int, nargs="+", default=[4, 8, 16])
+    ap.add_argument("--steps", type=int, default=30)
+    ap.add_argument("--particles", type=int, default=200)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--timeout", type=float, default=120.0, help="seconds for the processes to come up"
+    )
+    a = ap.parse_args()
+    for n in a.agents:
+        print(json.dumps(bench(n, a.steps, a.particles, a.seed, a.timeout)), flush=True)
+
+
+if __name__ == "__main__":
+    main()
