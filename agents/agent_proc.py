@@ -199,6 +199,7 @@ class AgentProcess:
             "outcome": -1 if psi.outcome is None else int(psi.outcome),
             "plan": list(psi.plan),
             "decision_s": core.decision_time if k < K else 0.0,
+            "fuse_s": list(core.fuse_time),
             "est": [float(v) for v in mean],
             "cov": [float(v) for v in cov.ravel()],
             "counters": {

@@ -93,6 +93,7 @@ class WorldProcess:
         cov = np.full((K + 1, n, 2, 2), np.nan)
         plans = np.full((K, n, T), -1, dtype=np.int16)
         decision_s = np.zeros((K, n))
+        fuse_s = np.zeros((K + 1, n, 2))
         outcomes = np.full((K + 1, n), -1, dtype=np.int32)
         N = sc.filter.particles
         particles = np.full((n, N, 3), np.nan)
@@ -126,6 +127,7 @@ class WorldProcess:
                 est[k, i] = r["est"]
                 cov[k, i] = np.reshape(r["cov"], (2, 2))
                 outcomes[k, i] = r["outcome"]
+                fuse_s[k, i] = r.get("fuse_s", (0.0, 0.0))
                 positions[i] = (r["state"][0], r["state"][1])
                 if k < K:
                     plans[k, i, : len(r["plan"])] = r["plan"][:T]
@@ -175,6 +177,7 @@ class WorldProcess:
             cov,
             plans,
             decision_s,
+            fuse_s,
             outcomes,
             particles,
             weights,
@@ -190,6 +193,7 @@ class WorldProcess:
         cov,
         plans,
         decision_s,
+        fuse_s,
         outcomes,
         particles,
         weights,
@@ -229,6 +233,7 @@ class WorldProcess:
             crb=crb_sqrt(J),
             plans=plans,
             decision_s=decision_s,
+            fuse_s=fuse_s,
             outcomes=outcomes,
             particles=particles,
             weights=weights,

@@ -8,7 +8,10 @@ through ``lmswarm swarm`` because the launcher picks the world's port itself and
 print it. Tick k lasts from the arrival of tick k to that of tick k + 1 (k < K: the planning
 ticks). With sequential coordination a tick's planning path is the SUM of the agents'
 decision times (each plans after the ones before it), read from ``result.npz``
-``decision_s`` (K, n); overhead = median tick - median per-tick sum.
+``decision_s`` (K, n); overhead = median tick - median per-tick sum. The filter updates are on
+that path too (``fuse_s``): comm_overhead = median over ticks of (tick - the agents' fusion and
+planning in order - the end-of-tick fusions, run in parallel on the cores), i.e. Zenoh, codec,
+netem, the seeker queries, reporting and process scheduling.
 
 Prints one JSON object per line: {"bench": "swarm_tick", "agents": N, "median_tick_ms": ...,
 "median_planning_ms": ..., "median_max_decision_ms": ..., "overhead_ms": ...}.
@@ -18,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -98,14 +102,23 @@ def bench(n: int, steps: int, particles: int, seed: int, timeout: float) -> dict
                 raise RuntimeError(f"the world exited with code {rc}: {log.read_text()}")
             with np.load(out / "result.npz") as z:
                 decision_s = z["decision_s"]  # (K, n)
+                fuse_s = z["fuse_s"][:steps]  # (K, n, 2): before planning, at tick end
             summary = json.loads((out / "summary.json").read_text())
         finally:
             _stop(procs)
-    ticks = [arrivals[k + 1] - arrivals[k] for k in range(steps) if {k, k + 1} <= arrivals.keys()]
-    if not ticks:
+    timed = [k for k in range(steps) if {k, k + 1} <= arrivals.keys()]
+    if not timed:
         raise RuntimeError("the observer timed no tick")
+    ticks = np.array([arrivals[k + 1] - arrivals[k] for k in timed])
     median_tick = float(np.median(ticks))
     planning = float(np.median(decision_s.sum(axis=1)))
+    # the tick's compute on the critical path: every agent's fusion + planning in order, then
+    # the end-of-tick fusions, which run in parallel on the machine's cores
+    end = fuse_s[..., 1]
+    cores = os.cpu_count() or 1
+    compute = (decision_s + fuse_s[..., 0]).sum(axis=1) + np.maximum(
+        end.max(axis=1), end.sum(axis=1) / cores
+    )
     return {
         "bench": "swarm_tick",
         "agents": n,
@@ -116,6 +129,8 @@ def bench(n: int, steps: int, particles: int, seed: int, timeout: float) -> dict
         "median_planning_ms": round(planning * 1e3, 2),
         "median_max_decision_ms": round(float(np.median(decision_s.max(axis=1))) * 1e3, 2),
         "overhead_ms": round((median_tick - planning) * 1e3, 2),
+        "median_fusion_ms": round(float(np.median(compute - decision_s.sum(axis=1))) * 1e3, 2),
+        "comm_overhead_ms": round(float(np.median(ticks - compute[timed])) * 1e3, 2),
         "wall_s": summary.get("wall_s"),
     }
 

@@ -65,7 +65,8 @@ class AgentCore:
         self.outcome: int | None = None
         self.plan: tuple[int, ...] = ()
         self.plan_value = 0.0
-        self.decision_time = 0.0
+        self.decision_time = 0.0  # wall time of the last planning step, s
+        self.fuse_time = [0.0, 0.0]  # wall time fusing before planning and at the tick's end
         self._action: int | None = None
         self._seen: set[tuple[int, int]] = set()
         self._pending: list[tuple[int, int, np.ndarray, int]] = []  # (tick, sender, pose, o)
@@ -131,7 +132,9 @@ class AgentCore:
 
     def decide(self) -> Psi:
         """Plan from s_k and return this tick's packet; the first action is flown at end_tick."""
+        t0 = time.perf_counter()
         self._fuse()
+        self.fuse_time = [time.perf_counter() - t0, 0.0]
         t0 = time.perf_counter()
         p = self.sc.planner
         if p.method == "random":
@@ -144,13 +147,17 @@ class AgentCore:
 
     def report(self) -> Psi:
         """Final-tick packet: the last measurement and state, no plan."""
+        t0 = time.perf_counter()
         self._fuse()
+        self.fuse_time = [time.perf_counter() - t0, 0.0]
         self.plan = ()
         self._action = None
         return self._packet()
 
     def end_tick(self) -> None:
+        t0 = time.perf_counter()
         self._fuse()
+        self.fuse_time[1] = time.perf_counter() - t0
         if self._action is not None:
             self.s = step(self.s, self._action, self.sc.dynamics)
             self._action = None

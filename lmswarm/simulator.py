@@ -33,7 +33,8 @@ class RunResult:
 
     states : (K+1, n, 4) s_k; est : (K+1, n, 2); cov : (K+1, n, 2, 2); entropy : (K+1, n);
     rmse : (K+1,); crb : (K+1,) sqrt(CRB) of the measurements so far; plans : (K, n, T) int
-    (-1 padded); decision_s : (K, n); outcomes : (K+1, n) (-1 where none); particles :
+    (-1 padded); decision_s : (K, n) planning wall time; fuse_s : (K+1, n, 2) wall time fusing
+    before planning and at the end of the tick; outcomes : (K+1, n) (-1 where none); particles :
     (n, N, 3) and weights (n, N) at the end; target : (3,).
     """
 
@@ -54,6 +55,7 @@ class RunResult:
     target: np.ndarray
     wall_s: float
     counters: dict[str, Any] = field(default_factory=dict)
+    fuse_s: np.ndarray | None = None  # (K+1, n, 2) s fusing before planning / at tick end
 
     def summary(self) -> dict[str, Any]:
         rm, cr = float(self.rmse[-1]), float(self.crb[-1])
@@ -84,11 +86,13 @@ class RunResult:
                 "crb",
                 "plans",
                 "decision_s",
+                "fuse_s",
                 "outcomes",
                 "particles",
                 "weights",
                 "target",
             )
+            if getattr(self, k) is not None
         }
         np.savez_compressed(
             tmp,
@@ -135,6 +139,7 @@ def simulate(
     cov = np.zeros((K + 1, n, 2, 2))
     plans = np.full((K, n, T), -1, dtype=np.int16)
     decision_s = np.zeros((K, n))
+    fuse_s = np.zeros((K + 1, n, 2))
     outcomes = np.full((K + 1, n), -1, dtype=np.int32)
     J = np.zeros((K + 1, 3, 3))
     inbox: list[list] = [[] for _ in range(n)]  # heaps of (t_arrival, n, sender, tick, bytes)
@@ -180,6 +185,7 @@ def simulate(
         for i in order:  # the rest of the tick's packets
             deliver(i, t0 + tm.tick_s)
             agents[i].end_tick()
+            fuse_s[k, i] = agents[i].fuse_time
             est[k, i], cov[k, i] = agents[i].estimate()
         if progress is not None:
             progress(k, K)
@@ -201,6 +207,7 @@ def simulate(
         crb=crb_sqrt(J),
         plans=plans,
         decision_s=decision_s,
+        fuse_s=fuse_s,
         outcomes=outcomes,
         particles=np.stack([a.pf.X for a in agents]),
         weights=np.stack([a.pf.W for a in agents]),
