@@ -41,14 +41,13 @@ from __future__ import annotations
 import json
 import math
 import re
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
-from lmswarm.config import ConfigError
+from lmswarm.config import ConfigError, read_toml
 
 DISTRIBUTIONS = ("uniform", "normal", "pareto")
 
@@ -286,16 +285,7 @@ class NetemConfig:
     @classmethod
     def from_toml(cls, path: str | Path) -> NetemConfig:
         p = Path(path)
-        try:
-            text = p.read_text(encoding="utf-8")
-        except OSError as e:
-            raise ConfigError(f"cannot read netem file {p}: {e.strerror}") from None
-        except UnicodeDecodeError:
-            raise ConfigError(f"{p}: not a text (UTF-8) file") from None
-        try:
-            data = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as e:
-            raise ConfigError(f"{p}: not valid TOML: {e}") from None
+        data = read_toml(p, "netem")
         if "netem" in data:
             extra = [k for k in data if k != "netem"]
             if extra:
