@@ -1,4 +1,4 @@
-"""Command line: ``lmswarm simulate`` and ``lmswarm montecarlo``.
+"""Command line: ``lmswarm simulate | montecarlo | swarm | world | agent | watch``.
 
 Commands are thin: parse, build a scenario, call one function of the core, print.
 User mistakes (bad options, bad scenario files) end in one line on stderr and exit code 2.
@@ -367,7 +367,8 @@ def cmd_watch(a: argparse.Namespace) -> int:
 def make_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="lmswarm",
-        description="Cooperative emitter localization by a patrolling swarm (simulator).",
+        description="Cooperative emitter localization by a patrolling swarm: simulator and "
+        "Zenoh runtime.",
     )
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
     p = sub.add_parser("simulate", help="one seeded run of a scenario")
