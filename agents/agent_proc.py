@@ -52,7 +52,10 @@ class AgentProcess:
         self.due: list = []  # heap of (t_arrival, n, sender, data) after netem
         self.count = itertools.count()
         self.positions = np.zeros((n_agents, 2))
-        self.tick_seen: dict[int, set[int]] = {}  # tick -> senders whose packet was delivered
+        self.tick_seen: dict[int, set[int]] = {}
+        self._z_cache: dict[
+            int, bytes
+        ] = {}  # prefetched seeker answers by tick  # tick -> senders whose packet was delivered
         self.t0 = time.monotonic()
         self.pub = session.declare_publisher(
             P.key(swarm, "psi", agent_id),
@@ -159,37 +162,75 @@ class AgentProcess:
             started = True
             pending_tick = self._tick(k, order)
 
+    def _query_payload(self, k: int) -> bytes:
+        s = self.core.s
+        return P.pack([k, float(s[0]), float(s[1]), float(s[2])])
+
+    def _prefetch(self, k: int) -> None:
+        """Ask the world now for the measurement at tick k from the pose just reached, so the
+        answer is in hand when tick k starts (the world's draw depends only on agent, tick
+        and pose, so asking early changes nothing)."""
+
+        def on_reply(reply: zenoh.Reply) -> None:
+            if reply.ok is not None and k not in self._z_cache:
+                self._z_cache[k] = reply.ok.payload.to_bytes()
+
+        self.s.get(
+            P.key(self.swarm, "seeker", self.id),
+            on_reply,
+            payload=self._query_payload(k),
+            timeout=2.0,
+        )
+
     def _measure(self, k: int) -> Measurement | None:
         if k == 0:
             return None
-        s = self.core.s
-        payload = P.pack([k, float(s[0]), float(s[1]), float(s[2])])
+        data = self._z_cache.pop(k, None)
+        end = time.monotonic() + 0.05
+        while data is None and time.monotonic() < end:  # the prefetch may still be in flight
+            time.sleep(0.0002)
+            data = self._z_cache.pop(k, None)
         for _ in range(50):
+            if data is not None:
+                break
             for reply in self.s.get(
-                P.key(self.swarm, "seeker", self.id), payload=payload, timeout=2.0
+                P.key(self.swarm, "seeker", self.id),
+                payload=self._query_payload(k),
+                timeout=2.0,
             ):
                 if reply.ok is not None:
-                    det, rss, bear = P.unpack(reply.ok.payload.to_bytes())
-                    return Measurement(bool(det), float(rss), float(bear))
-        raise RuntimeError("the world does not answer seeker queries")
+                    data = reply.ok.payload.to_bytes()
+                    break
+        if data is None:
+            raise RuntimeError("the world does not answer seeker queries")
+        self._z_cache.clear()
+        det, rss, bear = P.unpack(data)
+        return Measurement(bool(det), float(rss), float(bear))
 
     def _tick(self, k: int, order: list[int]) -> bytes | None:
         sc, core = self.sc, self.core
         t_start = self._now()
         core.order = order
-        core.start_tick(k, self._measure(k))
+        z = self._measure(k)
+        t_meas = self._now()
+        core.start_tick(k, z)
         q = order.index(self.id)
         K = sc.scenario.n_steps
         dl = sc.timing.deadline_s
         seen = self.tick_seen.setdefault(k, set())
         earlier, later = set(order[:q]), set(order[q + 1 :])
         nxt = self._pump(t_start + (q + 1) * dl, lambda: earlier <= seen) if k < K else None
+        t_ready = self._now()
         psi = core.decide() if k < K else core.report()
         self.pub.put(core.codec.encode(psi))
+        t_sent = self._now()
         others = earlier | later  # the end of the tick: every peer's packet of tick k
         if nxt is None:
             nxt = self._pump(t_start + (len(order) + 1) * dl, lambda: others <= seen)
+        t_all = self._now()
         core.end_tick()
+        if k < K:
+            self._prefetch(k + 1)
         self.tick_seen.pop(k - 2, None)
         mean, cov = core.estimate()
         rep = {
@@ -200,6 +241,15 @@ class AgentProcess:
             "plan": list(psi.plan),
             "decision_s": core.decision_time if k < K else 0.0,
             "fuse_s": list(core.fuse_time),
+            # wall-clock milestones of this tick, s after the tick message was handled:
+            # measurement back, earlier plans in, own packet sent, all packets in, reported
+            "timing": [
+                t_meas - t_start,
+                t_ready - t_start,
+                t_sent - t_start,
+                t_all - t_start,
+                self._now() - t_start,
+            ],
             "est": [float(v) for v in mean],
             "cov": [float(v) for v in cov.ravel()],
             "counters": {
