@@ -262,8 +262,10 @@ class AgentProcess:
             },
         }
         if k == K:
-            rep["particles"] = core.pf.X.astype(np.float64).tobytes()
-            rep["weights"] = core.pf.W.astype(np.float64).tobytes()
+            X = getattr(core.pf, "X", np.full((1, 3), np.nan))  # the IEKF has no particles
+            W = getattr(core.pf, "W", np.full(1, np.nan))
+            rep["particles"] = X.astype(np.float64).tobytes()
+            rep["weights"] = W.astype(np.float64).tobytes()
         self.rep.put(P.pack(rep))
         return nxt
 

@@ -95,7 +95,7 @@ class WorldProcess:
         decision_s = np.zeros((K, n))
         fuse_s = np.zeros((K + 1, n, 2))
         outcomes = np.full((K + 1, n), -1, dtype=np.int32)
-        N = sc.filter.particles
+        N = 1 if sc.planner.method == "iekf" else sc.filter.particles  # a Gaussian: no cloud
         particles = np.full((n, N, 3), np.nan)
         weights = np.full((n, N), np.nan)
         counters: dict[int, dict] = {}

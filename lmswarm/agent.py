@@ -56,9 +56,15 @@ class AgentCore:
         self.order = [int(i) for i in order]
         self.model = SeekerModel(scenario.seeker, scenario.quantizer, scenario.prior)
         fl_rng = streams.generator(seed, run, streams.AGENT, self.id, streams.FILTER)
-        self.pf = ParticleFilter(
-            self.model, scenario.filter, scenario.prior, scenario.dynamics.area, fl_rng
-        )
+        self.seed, self.run = int(seed), int(run)
+        if scenario.planner.method == "iekf":  # the Gaussian baseline replaces the filter
+            from lmswarm.iekf import IEKF
+
+            self.pf = IEKF(self.model, None, scenario.prior, scenario.dynamics.area, fl_rng)
+        else:
+            self.pf = ParticleFilter(
+                self.model, scenario.filter, scenario.prior, scenario.dynamics.area, fl_rng
+            )
         self.rng_plan = streams.generator(seed, run, streams.AGENT, self.id, streams.PLANNER)
         self.s = np.asarray(s0, dtype=float).copy()
         self.k = -1
@@ -139,6 +145,8 @@ class AgentCore:
         p = self.sc.planner
         if p.method == "random":
             self.plan = (random_action(self.s, self.sc.dynamics, self.rng_plan),)
+        elif p.method == "coverage":
+            self.plan = self._plan_coverage()
         else:
             self.plan = self._plan_information()
         self.decision_time = time.perf_counter() - t0
@@ -201,10 +209,31 @@ class AgentCore:
             return self.pf.X, self.pf.W
         return self.pf.sample(n, self.rng_plan), np.full(n, 1.0 / n)
 
+    def _plan_coverage(self) -> tuple[int, ...]:
+        """The offline coverage baseline: fly the route planned before the flight."""
+        from lmswarm.coverage import mission_routes
+
+        routes = mission_routes(self.sc, self.seed, self.run, self._all_initial())
+        T = self.sc.planner.horizon
+        rest = tuple(int(a) for a in routes[self.id, self.k : self.k + T])
+        return (rest + (0,) * T)[:T]
+
+    def _all_initial(self) -> np.ndarray:
+        n = max(self._initial) + 1 if self._initial else self.id + 1
+        return np.array([self._initial.get(j, self.s) for j in range(n)])
+
+    def _objective(self):
+        p = self.sc.planner
+        if p.method == "iekf":  # predicted log-det reduction of the IEKF covariance
+            from lmswarm.iekf import iekf_information
+
+            return lambda fixed, keys, poses: iekf_information(self.pf, fixed, poses)
+        X, W = self._belief_for_planning()
+        return information_objective(self.model, X, W, p, self.rng_plan)
+
     def _plan_information(self) -> tuple[int, ...]:
         p, dyn = self.sc.planner, self.sc.dynamics
-        X, W = self._belief_for_planning()
-        objective = information_objective(self.model, X, W, p, self.rng_plan)
+        objective = self._objective()
         if p.coordination == "joint":
             ids = self.order
             cands = [candidate_plans(self._state_of(j), p.horizon, dyn) for j in ids]

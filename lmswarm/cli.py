@@ -364,6 +364,36 @@ def cmd_watch(a: argparse.Namespace) -> int:
     return watch(conf, a.swarm, Codec(sc.quantizer.levels, sc.comms.key_bytes), a.once, a.timeout)
 
 
+def cmd_table2(a: argparse.Namespace) -> int:
+    from lmswarm.table2 import METHOD_ORDER, format_table, run_table2
+
+    sc = build_scenario(a)
+    if a.runs < 1 or a.jobs < 1:
+        raise ConfigError("--runs and --jobs must be >= 1")
+    methods = tuple(a.methods.split(",")) if a.methods else METHOD_ORDER
+    bad = [m for m in methods if m not in METHOD_ORDER]
+    if bad:
+        raise ConfigError(f"--methods: unknown {', '.join(bad)}; valid: {', '.join(METHOD_ORDER)}")
+    out = Path(a.out or "results/table2")
+    print(
+        f"lmswarm table2: {a.runs} runs x {len(methods)} methods, {a.jobs} jobs, seed "
+        f"{a.seed} -> {out}"
+    )
+    try:
+        summaries = run_table2(sc, a.runs, a.seed, a.jobs, out, methods, quiet=a.quiet)
+    except KeyboardInterrupt:
+        print(
+            f"\ninterrupted: finished runs are saved under {out}; run the same command "
+            "again to resume",
+            file=sys.stderr,
+        )
+        return 130
+    print()
+    print(format_table(summaries))
+    print(f"wrote {out}/table2.csv, fig2.png, fig3.png")
+    return 0
+
+
 def make_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="lmswarm",
@@ -385,6 +415,12 @@ def make_parser() -> argparse.ArgumentParser:
         help="worker processes (default: all cores)",
     )
     p.set_defaults(func=cmd_montecarlo)
+    p = sub.add_parser("table2", help="all four methods on the same seeds: Table 2, Fig. 2, 3")
+    _scenario_args(p)
+    p.add_argument("--runs", type=int, default=100, help="runs per method (default 100)")
+    p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes")
+    p.add_argument("--methods", help="comma-separated subset of random,coverage,iekf,proposed")
+    p.set_defaults(func=cmd_table2)
     for name, func, helptext in (
         ("swarm", cmd_swarm, "the world and N agent processes over Zenoh on loopback"),
         ("world", cmd_world, "the world process alone (for runs across machines)"),

@@ -209,13 +209,13 @@ def simulate(
         decision_s=decision_s,
         fuse_s=fuse_s,
         outcomes=outcomes,
-        particles=np.stack([a.pf.X for a in agents]),
-        weights=np.stack([a.pf.W for a in agents]),
+        particles=np.stack([getattr(a.pf, "X", np.full((1, 3), np.nan)) for a in agents]),
+        weights=np.stack([getattr(a.pf, "W", np.full(1, np.nan)) for a in agents]),
         target=world.r,
         wall_s=time.perf_counter() - t_start,
         counters={
-            "resamples": int(sum(a.pf.n_resample for a in agents)),
-            "mh_acceptance": float(np.mean([a.pf.accepted for a in agents])),
+            "resamples": int(sum(getattr(a.pf, "n_resample", 0) for a in agents)),
+            "mh_acceptance": float(np.mean([getattr(a.pf, "accepted", 0.0) for a in agents])),
             "links": net.totals(),
             "missed_plans": [a.missed_plans for a in agents],
             # peers' measurements (ticks 1..K) never fused by the end of the run

@@ -1,0 +1,129 @@
+"""The paper's comparison in one command: all four methods on the same seeds (Table 2,
+Figures 2 and 3).
+
+Each method's runs go to ``OUT/<method>/`` through :func:`lmswarm.montecarlo.run_montecarlo`,
+so the whole comparison is resumable run by run, and run r of every method uses the same
+seed streams (the same initial yaws and, where the routes coincide, the same seeker noise).
+"""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lmswarm.config import Scenario
+from lmswarm.montecarlo import PAPER_TABLE2, run_montecarlo
+
+METHOD_ORDER = ("random", "coverage", "iekf", "proposed")
+LABELS = {
+    "random": "random",
+    "coverage": "coverage of field offline",
+    "iekf": "Gaussian-noise IEKF",
+    "proposed": "proposed",
+}
+
+
+def run_table2(
+    scenario: Scenario,
+    runs: int,
+    seed: int,
+    jobs: int,
+    out: Path,
+    methods: tuple[str, ...] = METHOD_ORDER,
+    quiet: bool = False,
+) -> dict[str, dict[str, Any]]:
+    """Run (or resume) every method; returns each method's Monte Carlo summary."""
+    out.mkdir(parents=True, exist_ok=True)
+    summaries = {}
+    for m in methods:
+        if not quiet:
+            print(f"-- {LABELS[m]}", flush=True)
+        sc = scenario.replace(planner={"method": m})
+        summaries[m] = run_montecarlo(sc, runs, seed, jobs, out / m, quiet=quiet)
+    write_table(summaries, out / "table2.csv")
+    _figures(scenario.dynamics.area, summaries, out)
+    return summaries
+
+
+def format_table(summaries: dict[str, dict[str, Any]]) -> str:
+    head = (
+        f"{'approach':30s}{'entropy mean':>13s}{'sd':>8s}{'RMSE mean':>11s}{'sd':>9s}"
+        f"{'sqrt(CRB)':>11s}{'RMSE/CRB':>10s}{'decision ms':>13s}"
+    )
+    lines = [head]
+    for m, s in summaries.items():
+        lines.append(
+            f"{'lmswarm ' + LABELS[m]:30s}{s['entropy_mean']:13.4f}{s['entropy_sd']:8.4f}"
+            f"{s['rmse_mean']:11.2f}{s['rmse_sd']:9.2f}{s['crb_sqrt_mean']:11.2f}"
+            f"{s['efficiency']:10.2f}{s['decision_ms_median']:13.2f}"
+        )
+    for m in summaries:
+        if m in PAPER_TABLE2:
+            e, es, r, rs = PAPER_TABLE2[m]
+            lines.append(f"{'paper ' + LABELS[m]:30s}{e:13.4f}{es:8.4f}{r:11.2f}{rs:9.2f}")
+    return "\n".join(lines)
+
+
+def write_table(summaries: dict[str, dict[str, Any]], path: Path) -> None:
+    keys = (
+        "runs",
+        "entropy_mean",
+        "entropy_sd",
+        "rmse_mean",
+        "rmse_sd",
+        "rmse_median",
+        "crb_sqrt_mean",
+        "efficiency",
+        "decision_ms_median",
+    )
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["source", "method", *keys])
+        for m, s in summaries.items():
+            w.writerow(["lmswarm", m, *[s.get(k) for k in keys]])
+        for m in summaries:
+            if m in PAPER_TABLE2:
+                e, es, r, rs = PAPER_TABLE2[m]
+                w.writerow(["paper", m, 100, e, es, r, rs, "", "", "", ""])
+
+
+def _figures(area: float, summaries: dict[str, dict[str, Any]], out: Path) -> None:
+    """fig3.png: entropy and RMSE against step for every method; fig2.png: run 0 of each."""
+    from lmswarm.plots import fig3, route_panel
+
+    curves, paper = {}, {}
+    for m in summaries:
+        with np.load(out / m / "curves.npz") as z:
+            curves[LABELS[m]] = {"entropy": z["entropy_mean"], "rmse": z["rmse"], "crb": z["crb"]}
+        if m in PAPER_TABLE2:
+            paper[LABELS[m]] = (PAPER_TABLE2[m][0], PAPER_TABLE2[m][2])
+    fig3(curves, out / "fig3.png", paper_rows=paper)
+
+    from matplotlib.figure import Figure
+
+    ms = list(summaries)
+    rows = (len(ms) + 1) // 2
+    fig = Figure(figsize=(11, 5 * rows))
+    axes = np.atleast_1d(fig.subplots(rows, 2)).ravel()
+    for ax, m, tag in zip(axes, ms, "abcd", strict=False):
+        with np.load(out / m / "runs" / "run_0000.npz") as z:
+            parts = z["particles"]
+            tight = np.isfinite(parts).all() and parts.shape[1] > 1
+            ell = None if tight else (z["est"][-1, 0], z["cov"][-1, 0])
+            route_panel(
+                ax,
+                z["states"],
+                parts if tight else None,
+                z["weights"] if tight else None,
+                z["target"],
+                area,
+                title=f"({tag}) {LABELS[m]}: RMSE {float(z['rmse'][-1]):.1f}",
+                ellipse=ell,
+            )
+    for ax in axes[len(ms) :]:
+        ax.set_visible(False)
+    fig.tight_layout()
+    fig.savefig(out / "fig2.png", dpi=110)
