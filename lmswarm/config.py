@@ -151,7 +151,7 @@ class FilterConfig:
         )
 
 
-METHODS = ("proposed", "random")
+METHODS = ("proposed", "random", "iekf")
 COORDINATION = ("sequential", "independent", "joint")
 ESTIMATORS = ("rb", "exact")
 

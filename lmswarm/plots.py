@@ -305,15 +305,20 @@ def route_panel(
 
 
 def _result_panel(fig: Figure, ax: Axes, result: RunResult, title: str) -> None:
-    """route_panel of a RunResult on ``ax``, with a weight colorbar."""
+    """route_panel of a RunResult on ``ax``, with a weight colorbar.
+
+    A Gaussian belief (the IEKF baseline has no particles) is drawn as agent 0's 95% ellipse.
+    """
+    cloud = bool(np.isfinite(result.particles).all())
     sc = route_panel(
         ax,
         result.states,
-        result.particles,
-        result.weights,
+        result.particles if cloud else None,
+        result.weights if cloud else None,
         result.target,
         result.scenario.dynamics.area,
         title=title,
+        ellipse=None if cloud else (result.est[-1, 0], result.cov[-1, 0]),
     )
     if sc is not None:
         cb = fig.colorbar(sc, ax=ax, shrink=0.8, pad=0.02)

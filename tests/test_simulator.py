@@ -32,7 +32,7 @@ def test_same_seed_same_run_different_seed_different_run():
     assert not np.array_equal(a.states, c.states)
 
 
-@pytest.mark.parametrize("method", ["proposed", "random"])
+@pytest.mark.parametrize("method", ["proposed", "random", "iekf"])
 @pytest.mark.parametrize("coordination", ["sequential", "independent"])
 def test_run_structure(method, coordination):
     sc = SMALL.replace(planner={"method": method, "coordination": coordination})
