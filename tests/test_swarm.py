@@ -268,3 +268,35 @@ def test_sigint_to_the_launcher_leaves_no_process(tmp_path):
             p.kill()
             p.wait()
         p.stderr.close()
+
+
+def test_realtime_pacing_keeps_the_period(tmp_path):
+    out = tmp_path / "rt"
+    t0 = time.monotonic()
+    r = subprocess.run(
+        [
+            *CLI,
+            "swarm",
+            "--agents",
+            "2",
+            "--steps",
+            "8",
+            *FAST,
+            "--pace",
+            "realtime",
+            "--period",
+            "0.3",
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert r.returncode == 0, r.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert 9 * 0.3 - 0.05 <= s["wall_s"] <= 9 * 0.3 + 2.0  # 9 ticks of 0.3 s
+    assert time.monotonic() - t0 < 60
+    with np.load(out / "result.npz") as z:
+        assert np.isfinite(z["est"][-1]).all()
