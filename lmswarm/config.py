@@ -151,7 +151,7 @@ class FilterConfig:
         )
 
 
-METHODS = ("proposed", "random", "iekf")
+METHODS = ("proposed", "random", "iekf", "coverage")
 COORDINATION = ("sequential", "independent", "joint")
 ESTIMATORS = ("rb", "exact")
 

@@ -49,6 +49,18 @@ def test_run_structure(method, coordination):
     np.testing.assert_allclose(turn, expect, atol=1e-9)
 
 
+def test_coverage_agents_fly_the_offline_routes():
+    """Every agent flies its part of the one GA plan, whatever it measures."""
+    from lmswarm.coverage import mission_routes
+    from lmswarm.world import World
+
+    sc = SMALL.replace(planner={"method": "coverage"})
+    r = simulate(sc, 3)
+    routes = mission_routes(sc, 3, 0, World(sc, 3).initial_states())
+    np.testing.assert_array_equal(r.plans[:, :, 0].T, routes)
+    assert inside(r.states, sc.dynamics).all()
+
+
 def test_joint_mode_runs_for_two_agents():
     sc = SMALL.replace(
         planner={"coordination": "joint", "horizon": 2}, scenario={"agents": 2, "n_steps": 3}
