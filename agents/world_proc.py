@@ -171,37 +171,29 @@ class WorldProcess:
             if progress is not None:
                 progress(k, K)
         self.tick_pub.put(P.tick_msg(K + 1, [], positions, stop=True))
-        return self._result(
-            states,
-            est,
-            cov,
-            plans,
-            decision_s,
-            fuse_s,
-            outcomes,
-            particles,
-            weights,
-            counters,
-            lost,
-            time.perf_counter() - t_run,
-        )
+        record = {
+            "states": states,
+            "est": est,
+            "cov": cov,
+            "plans": plans,
+            "decision_s": decision_s,
+            "fuse_s": fuse_s,
+            "outcomes": outcomes,
+            "particles": particles,
+            "weights": weights,
+        }
+        return self._result(record, counters, lost, time.perf_counter() - t_run)
 
     def _result(
         self,
-        states,
-        est,
-        cov,
-        plans,
-        decision_s,
-        fuse_s,
-        outcomes,
-        particles,
-        weights,
-        counters,
-        lost,
-        wall,
+        record: dict[str, np.ndarray],
+        counters: dict[int, dict],
+        lost: dict[int, tuple[int, float]],
+        wall: float,
     ) -> RunResult:
+        """The run as the simulator records it, from the agents' reports (``record``)."""
         sc, K = self.sc, self.sc.scenario.n_steps
+        states, est, cov = record["states"], record["est"], record["cov"]
         r = self.world.r
         with np.errstate(invalid="ignore"):
             err2 = np.sum((est - r[:2]) ** 2, axis=-1)
@@ -225,20 +217,12 @@ class WorldProcess:
             seed=self.seed,
             run=0,
             scenario=sc,
-            states=states,
-            est=est,
-            cov=cov,
             entropy=ent,
             rmse=rmse,
             crb=crb_sqrt(J),
-            plans=plans,
-            decision_s=decision_s,
-            fuse_s=fuse_s,
-            outcomes=outcomes,
-            particles=particles,
-            weights=weights,
             target=r,
             wall_s=wall,
+            **record,
             counters={
                 "links": links,
                 "missed_plans": [counters.get(i, {}).get("missed_plans", 0) for i in ids],
