@@ -394,6 +394,44 @@ def cmd_table2(a: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_study_run(a: argparse.Namespace) -> int:
+    from lmswarm.study import Study, report_rows, run_study
+
+    study = Study.from_toml(a.file)
+    if a.jobs < 1:
+        raise ConfigError("--jobs must be >= 1")
+    out = Path(a.out or f"results/study-{study.name}")
+    cells = study.cells()
+    print(
+        f"lmswarm study: {study.name}: {len(cells)} cells x {study.replicates} replicates, "
+        f"{a.jobs} jobs -> {out}"
+    )
+    try:
+        n = run_study(study, out, a.jobs, progress=not a.quiet)
+    except KeyboardInterrupt:
+        print(
+            f"\ninterrupted: finished replicates are in {out}/study.sqlite; run the same "
+            "command again to resume",
+            file=sys.stderr,
+        )
+        return 130
+    report_rows(out)
+    print(f"{n} replicates run; wrote {out}/study.sqlite and {out}/report.md")
+    return 0
+
+
+def cmd_study_report(a: argparse.Namespace) -> int:
+    from lmswarm.store import DB_NAME
+    from lmswarm.study import report_rows
+
+    out = Path(a.dir)
+    if not (out / DB_NAME).exists():
+        raise ConfigError(f"{out} holds no study ({DB_NAME} is missing)")
+    report_rows(out)
+    print((out / "report.md").read_text())
+    return 0
+
+
 def make_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="lmswarm",
@@ -415,6 +453,17 @@ def make_parser() -> argparse.ArgumentParser:
         help="worker processes (default: all cores)",
     )
     p.set_defaults(func=cmd_montecarlo)
+    p = sub.add_parser("study", help="communication-degradation studies (TOML), resumable")
+    ssub = p.add_subparsers(dest="study_command", required=True, metavar="ACTION")
+    q = ssub.add_parser("run", help="run (or resume) every replicate of a study file")
+    q.add_argument("file", help="study TOML file, e.g. studies/loss.toml")
+    q.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes")
+    q.add_argument("--out", metavar="DIR", help="output folder (default results/study-NAME)")
+    q.add_argument("--quiet", action="store_true", help="no progress output")
+    q.set_defaults(func=cmd_study_run)
+    q = ssub.add_parser("report", help="tables per factor from a study folder (report.md)")
+    q.add_argument("dir", help="the study's output folder")
+    q.set_defaults(func=cmd_study_report)
     p = sub.add_parser("table2", help="all four methods on the same seeds: Table 2, Fig. 2, 3")
     _scenario_args(p)
     p.add_argument("--runs", type=int, default=100, help="runs per method (default 100)")

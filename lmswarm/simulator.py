@@ -144,6 +144,7 @@ def simulate(
     J = np.zeros((K + 1, 3, 3))
     inbox: list[list] = [[] for _ in range(n)]  # heaps of (t_arrival, n, sender, tick, bytes)
     counter = itertools.count()
+    bytes_sent = 0  # Psi bytes put on the air, one count per broadcast
 
     def deliver(i: int, t: float) -> None:
         box = inbox[i]
@@ -178,7 +179,9 @@ def simulate(
                 psi = ag.report()
                 t_send = t0
             others = [j for j in order if j != i]
-            for d in net.send(t_send, i, ag.codec.encode(psi), others, positions):
+            data = ag.codec.encode(psi)
+            bytes_sent += len(data)
+            for d in net.send(t_send, i, data, others, positions):
                 heapq.heappush(inbox[d.receiver], (d.t_arrival, next(counter), i, k, d.data))
                 key = (i, d.receiver)
                 first[key] = min(first.get(key, np.inf), d.t_arrival)
@@ -217,6 +220,7 @@ def simulate(
             "resamples": int(sum(getattr(a.pf, "n_resample", 0) for a in agents)),
             "mh_acceptance": float(np.mean([getattr(a.pf, "accepted", 0.0) for a in agents])),
             "links": net.totals(),
+            "bytes_sent": bytes_sent,
             "missed_plans": [a.missed_plans for a in agents],
             # peers' measurements (ticks 1..K) never fused by the end of the run
             "missed_measurements": [(n - 1) * K - (a.fused - K) for a in agents],

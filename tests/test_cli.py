@@ -102,3 +102,21 @@ def test_console_script_bad_option_has_no_traceback():
     )
     assert r.returncode == 2
     assert "Traceback" not in r.stderr and "invalid choice" in r.stderr
+
+
+def test_study_run_and_report(tmp_path, capsys):
+    study = tmp_path / "s.toml"
+    study.write_text(
+        '[study]\nname = "t"\nseed = 1\nreplicates = 2\n'
+        "[base.scenario]\nagents = 2\nn_steps = 4\n[base.filter]\nparticles = 40\n"
+        "[base.planner]\nplan_particles = 20\n[grid]\nloss = [0.0, 0.5]\n"
+    )
+    out = tmp_path / "o"
+    assert main(["study", "run", str(study), "--jobs", "1", "--out", str(out), "--quiet"]) == 0
+    assert main(["study", "report", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "| loss |" in text and "perfect" in text and "alone" in text
+    study.write_text('[study]\nname = "t"\nbogus = 1\n')
+    assert main(["study", "run", str(study), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "bogus" in err and len(err.splitlines()) == 1

@@ -1,0 +1,259 @@
+"""Studies: parsing, factors, reference arms, the SQLite store, resume after a real SIGKILL."""
+
+from __future__ import annotations
+
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lmswarm.config import ConfigError, Scenario
+from lmswarm.store import DB_NAME, Store, decode_curves
+from lmswarm.study import Study, apply_factor, report_rows, run_study
+from netem import NetemConfig
+
+ROOT = Path(__file__).resolve().parents[1]
+
+TINY = """
+[study]
+name = "tiny"
+seed = 3
+replicates = 3
+
+[base.scenario]
+n_steps = 5
+agents = 2
+[base.filter]
+particles = 50
+[base.planner]
+plan_particles = 40
+
+[grid]
+loss = [0.0, 0.5]
+"""
+
+
+def write(tmp_path: Path, text: str, name: str = "study.toml") -> Path:
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def key_rows(out: Path) -> list[tuple]:
+    with Store(out) as st:
+        return [(r["cell"], r["replicate"], r["rmse"], r["entropy"]) for r in st.rows()]
+
+
+def full_rows(out: Path) -> list[dict]:
+    with Store(out) as st:
+        rows = st.rows()
+    for r in rows:
+        r.pop("wall_s")  # the only value that depends on the machine
+    return rows
+
+
+# -- parsing -------------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        ("[study]\nreplicates = 2\nbogus = 1\n", "study.bogus"),
+        ("[study]\nreplicates = 2\n[grid]\nlos = [0.1]\n", "grid.los"),
+        ("[study]\nreplicates = 2\n[base.filter]\nparticle = 5\n", "filter.particle"),
+        ("[study]\nreplicates = 2\n[gird]\nloss = [0.1]\n", "gird"),
+        ("[study]\nreplicates = 2\n[[cells]]\nwindw = 1\n", "cells[0].windw"),
+        ("[study]\nreplicates = 2\n[grid]\nloss = [1.5]\n", "loss"),
+        ("[study]\nreplicates = 0\n", "study.replicates"),
+        ("[study]\nreplicates = 2\nmethods = ['best']\n", "methods"),
+    ],
+)
+def test_malformed_study_is_one_config_error_naming_the_key(tmp_path, text, needle):
+    p = write(tmp_path, text)
+    with pytest.raises(ConfigError) as e:
+        Study.from_toml(p)
+    msg = str(e.value)
+    assert needle in msg
+    assert str(p) in msg
+    assert "\n" not in msg
+
+
+def test_cells_grid_references_and_base_file(tmp_path):
+    (tmp_path / "sc").mkdir()
+    (tmp_path / "sc" / "base.toml").write_text("[scenario]\nn_steps = 7\n")
+    p = write(
+        tmp_path,
+        "methods = ['proposed', 'random']\n"
+        "[study]\nreplicates = 1\nbase = 'sc/base.toml'\n"
+        "[base.quantizer]\nbits = 3\n[grid]\nwindow = [0, 4]\n",
+    )
+    st = Study.from_toml(p)
+    cells = {c.id: c for c in st.cells()}
+    assert set(cells) == {
+        "method=proposed,window=0",
+        "method=proposed,window=4",
+        "method=random,window=0",
+        "method=random,window=4",
+        "perfect,method=proposed",
+        "perfect,method=random",
+        "alone,method=proposed",
+        "alone,method=random",
+    }
+    c = cells["method=random,window=4"]
+    assert c.scenario.scenario.n_steps == 7
+    assert c.scenario.quantizer.bits == 3
+    assert c.scenario.comms.window == 4
+    assert c.scenario.planner.method == "random"
+    alone = cells["alone,method=random"]
+    assert alone.netem.link.loss == 1.0
+    assert alone.scenario.planner.coordination == "independent"
+    perfect = cells["perfect,method=proposed"]
+    assert perfect.netem == NetemConfig()
+    assert perfect.scenario.planner.coordination == "sequential"
+
+
+def test_explicit_cells(tmp_path):
+    p = write(
+        tmp_path,
+        "[study]\nreplicates = 1\n[[cells]]\nloss = 0.1\n[[cells]]\nge_p = 0.1\nge_r = 0.3\n",
+    )
+    ids = [c.id for c in Study.from_toml(p).cells()]
+    assert ids == ["loss=0.1", "ge_p=0.1,ge_r=0.3", "perfect", "alone"]
+
+
+def test_apply_factor_every_factor():
+    sc, net = Scenario(), NetemConfig()
+    values = {
+        "loss": 0.2,
+        "ge_p": 0.1,
+        "ge_r": 0.4,
+        "delay": 0.03,
+        "jitter": 0.01,
+        "deadline": 0.2,
+        "rate_bps": 9600.0,
+        "bits": 3,
+        "window": 2,
+        "range": 500.0,
+        "agents": 3,
+        "coordination": "joint",
+        "method": "coverage",
+        "particles": 60,
+    }
+    for k, v in values.items():
+        sc, net = apply_factor(sc, net, k, v)
+    assert net.link.loss == 0.0  # ge_* replaced Bernoulli loss
+    assert (net.link.gemodel.p, net.link.gemodel.r) == (0.1, 0.4)
+    assert (net.link.delay, net.link.jitter, net.rate_bps) == (0.03, 0.01, 9600.0)
+    assert (net.range_model.loss_range, net.range_model.max_range) == (350.0, 500.0)
+    assert sc.timing.deadline_s == 0.2
+    assert sc.quantizer.bits == 3
+    assert sc.comms.window == 2
+    assert sc.scenario.agents == 3
+    assert (sc.planner.coordination, sc.planner.method) == ("joint", "coverage")
+    assert sc.filter.particles == 60
+    with pytest.raises(ConfigError, match="unknown factor"):
+        apply_factor(sc, net, "speed", 1.0)
+    with pytest.raises(ConfigError, match="bits"):
+        apply_factor(sc, net, "bits", 2.5)
+
+
+def test_shipped_studies_parse():
+    files = sorted((ROOT / "studies").glob("*.toml"))
+    assert {f.stem for f in files} >= {"loss", "bits-vs-loss", "delay-vs-deadline", "swarm-size"}
+    for f in files:
+        cells = Study.from_toml(f).cells()
+        ids = [c.id for c in cells]
+        assert any(i.startswith("perfect") for i in ids)
+        assert any(i.startswith("alone") for i in ids)
+
+
+# -- running -------------------------------------------------------------------------------------
+def test_tiny_study_runs_resumes_and_reports(tmp_path):
+    st = Study.from_toml(write(tmp_path, TINY))
+    out = tmp_path / "out"
+    assert run_study(st, out, jobs=2, progress=False) == 4 * 3
+    first = full_rows(out)
+    assert {r["cell"] for r in first} == {"loss=0.0", "loss=0.5", "perfect", "alone"}
+    assert len(first) == 12
+    assert run_study(st, out, jobs=2, progress=False) == 0  # nothing new
+    assert full_rows(out) == first
+    # common random numbers: replicate r has the same seed in every cell; loss 0 == perfect
+    assert {r["seed"] for r in first} == {3}
+    by = {(r["cell"], r["replicate"]): r for r in first}
+    for rep in range(3):
+        assert by[("loss=0.0", rep)]["rmse"] == by[("perfect", rep)]["rmse"]
+    r0 = by[("loss=0.5", 0)]
+    curves = decode_curves(r0["curves"])
+    assert curves["rmse"].shape == (6,)
+    assert np.isclose(curves["rmse"][-1], r0["rmse"], rtol=1e-6)
+    assert r0["bytes_per_agent_step"] > 0
+    assert by[("alone", 0)]["links_json"].count('"delivered": 0') == 1
+    with sqlite3.connect(out / DB_NAME) as con:
+        assert con.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+    rows = report_rows(out)
+    assert [d["cell"] for d in rows] == ["loss=0.0", "loss=0.5", "perfect", "alone"]
+    assert all(d["n"] == 3 for d in rows)
+    assert rows[0]["rmse_lo"] <= rows[0]["rmse_mean"] <= rows[0]["rmse_hi"]
+    text = (out / "report.md").read_text()
+    assert "## loss" in text
+    assert "| perfect |" in text
+    assert "| alone |" in text
+
+
+def test_changed_cell_in_same_folder_is_refused(tmp_path):
+    out = tmp_path / "out"
+    run_study(
+        Study.from_toml(write(tmp_path, TINY.replace("replicates = 3", "replicates = 1"))),
+        out,
+        jobs=1,
+        progress=False,
+    )
+    other = TINY.replace("n_steps = 5", "n_steps = 4")
+    with pytest.raises(ConfigError, match="another configuration"):
+        run_study(Study.from_toml(write(tmp_path, other, "b.toml")), out, progress=False)
+
+
+def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
+    text = TINY.replace("n_steps = 5", "n_steps = 6")
+    path = write(tmp_path, text)
+    killed, clean = tmp_path / "killed", tmp_path / "clean"
+    code = (
+        "from lmswarm.study import Study, run_study; "
+        f"run_study(Study.from_toml({str(path)!r}), {str(killed)!r}, jobs=1, progress=False)"
+    )
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    proc = subprocess.Popen([sys.executable, "-c", code], env=env, cwd=ROOT)
+    db = killed / DB_NAME
+    stored = 0
+    deadline = time.monotonic() + 60
+    try:
+        while time.monotonic() < deadline and proc.poll() is None:
+            if db.exists():
+                try:
+                    with sqlite3.connect(db, timeout=1) as con:
+                        stored = con.execute("SELECT COUNT(*) FROM runs").fetchone()[0]
+                except sqlite3.OperationalError:
+                    stored = 0
+                if stored >= 1:
+                    break
+            time.sleep(0.02)
+        assert proc.poll() is None, "the runner finished before it could be killed"
+        proc.send_signal(signal.SIGKILL)
+    finally:
+        proc.wait(timeout=30)
+    assert proc.returncode == -signal.SIGKILL
+    total = 4 * 3
+    with Store(killed) as st:
+        part = len(st.done_all())
+    assert 1 <= part < total
+    st = Study.from_toml(path)
+    assert run_study(st, killed, jobs=2, progress=False) == total - part
+    assert run_study(st, clean, jobs=2, progress=False) == total
+    assert key_rows(killed) == key_rows(clean)
+    assert full_rows(killed) == full_rows(clean)
+    cells = {c for c, *_ in key_rows(killed)}
+    assert {"perfect", "alone"} <= cells
