@@ -72,6 +72,32 @@ def _worker(args: tuple[Scenario, int, int, str]) -> tuple[int, str]:
     return run, path
 
 
+def run_tasks(
+    worker: Callable[[Any], Any], tasks: list, jobs: int, on_result: Callable[[Any], None]
+) -> None:
+    """``worker(t)`` for every task, in ``jobs`` processes; ``on_result`` runs in this process
+    as each one finishes (in completion order). On an interrupt the pending ones are cancelled.
+    """
+    if jobs <= 1:
+        for t in tasks:
+            on_result(worker(t))
+        return
+    if not tasks:
+        return
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    with ProcessPoolExecutor(max_workers=jobs) as ex:
+        pending = {ex.submit(worker, t) for t in tasks}
+        try:
+            while pending:
+                fin, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for f in fin:
+                    on_result(f.result())
+        except BaseException:
+            for f in pending:
+                f.cancel()
+            raise
+
+
 def _done_runs(folder: Path, digest: str, seed: int) -> dict[int, Path]:
     done = {}
     for p in sorted(folder.glob("run_*.npz")):
@@ -141,28 +167,13 @@ def run_montecarlo(
         print(f"resuming: {len(done)} of {runs} runs already in {folder}", file=sys.stderr)
     bar = Progress(runs, runs - len(todo), quiet=quiet)
     tasks = [(scenario, seed, r, str(folder / f"run_{r:04d}.npz")) for r in todo]
-    if jobs <= 1:
-        for t in tasks:
-            _worker(t)
-            bar.update()
-            if on_progress:
-                on_progress(bar.done, runs)
-    elif tasks:
-        os.environ.setdefault("OMP_NUM_THREADS", "1")
-        with ProcessPoolExecutor(max_workers=jobs) as ex:
-            pending = {ex.submit(_worker, t) for t in tasks}
-            try:
-                while pending:
-                    fin, pending = wait(pending, return_when=FIRST_COMPLETED)
-                    for f in fin:
-                        f.result()
-                        bar.update()
-                        if on_progress:
-                            on_progress(bar.done, runs)
-            except BaseException:
-                for f in pending:
-                    f.cancel()
-                raise
+
+    def done_one(_result) -> None:
+        bar.update()
+        if on_progress:
+            on_progress(bar.done, runs)
+
+    run_tasks(_worker, tasks, jobs, done_one)
     rows = [
         _row_from_npz(p) for r, p in sorted(_done_runs(folder, digest, seed).items()) if r < runs
     ]

@@ -45,9 +45,7 @@ import hashlib
 import itertools
 import json
 import math
-import os
 import sys
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -55,7 +53,7 @@ from typing import Any
 import numpy as np
 
 from lmswarm.config import COORDINATION, METHODS, ConfigError, Scenario, read_toml
-from lmswarm.montecarlo import Progress
+from lmswarm.montecarlo import Progress, run_tasks
 from lmswarm.store import Store
 from netem import GEModel, LinkConfig, NetemConfig, load_netem
 from netem.config import RangeModel
@@ -457,24 +455,12 @@ def run_study(study: Study, out: str | Path, jobs: int = 1, progress: bool = Tru
         if progress and total > len(tasks) > 0:
             print(f"resuming: {total - len(tasks)} of {total} replicates done", file=sys.stderr)
         bar = Progress(total, total - len(tasks), label="replicates", quiet=not progress)
-        if jobs <= 1:
-            for t in tasks:
-                store.add(_worker(t))
-                bar.update()
-        elif tasks:
-            os.environ.setdefault("OMP_NUM_THREADS", "1")
-            with ProcessPoolExecutor(max_workers=jobs) as ex:
-                pending = {ex.submit(_worker, t) for t in tasks}
-                try:
-                    while pending:
-                        fin, pending = wait(pending, return_when=FIRST_COMPLETED)
-                        for f in fin:
-                            store.add(f.result())
-                            bar.update()
-                except BaseException:
-                    for f in pending:
-                        f.cancel()
-                    raise
+
+        def done_one(row: dict[str, Any]) -> None:
+            store.add(row)  # one committed transaction per replicate
+            bar.update()
+
+        run_tasks(_worker, tasks, jobs, done_one)
     return len(tasks)
 
 
