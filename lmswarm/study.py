@@ -515,8 +515,87 @@ def report_rows(out: str | Path) -> list[dict[str, Any]]:
             _, d[f"{m}_mean"], d[f"{m}_lo"], d[f"{m}_hi"] = _interval([r[m] for r in rs])
         result.append(d)
     factors = json.loads(meta.get("factors", "[]"))
-    (out / "report.md").write_text(_markdown(meta.get("name", out.name), factors, result))
+    text = _markdown(meta.get("name", out.name), factors, result)
+    pngs = _plots(out, factors, result)
+    if pngs:
+        text += "\n" + "\n".join(f"![{p.stem}]({p.name})" for p in pngs) + "\n"
+    (out / "report.md").write_text(text)
     return result
+
+
+_PLOTTED = (
+    ("rmse", "final RMSE", True),
+    ("entropy", "entropy (nat)", False),
+    ("efficiency", "RMSE / sqrt(CRB)", False),
+    ("missed_plans", "missed plans", False),
+)
+
+
+def _plots(out: Path, factors: list[str], result: list[dict[str, Any]]) -> list[Path]:
+    """One PNG per numeric factor: each metric against it, a line (with its 95% interval) per
+    combination of the other factors, and the reference arms as dashed lines."""
+    from matplotlib.figure import Figure
+
+    grid = [d for d in result if d["reference"] is None]
+    refs = [d for d in result if d["reference"] is not None]
+    written = []
+    for f in factors:
+        vals = [d.get(f) for d in grid]
+        if not vals or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals
+        ):
+            continue  # categorical factors stay in the tables
+        others = [g for g in factors if g != f]
+        fig = Figure(figsize=(4.2 * len(_PLOTTED), 3.6), layout="constrained")
+        axes = fig.subplots(1, len(_PLOTTED))
+        groups: dict[tuple, list[dict[str, Any]]] = {}
+        for d in grid:
+            groups.setdefault(tuple((g, d.get(g)) for g in others), []).append(d)
+        for ax, (m, label, log) in zip(axes, _PLOTTED, strict=True):
+            for gkey, members in groups.items():
+                ds = sorted(members, key=lambda d: d[f])
+                x = np.array([d[f] for d in ds], dtype=float)
+                y = np.array([d[f"{m}_mean"] for d in ds], dtype=float)
+                lo = np.array([d[f"{m}_lo"] for d in ds], dtype=float)
+                hi = np.array([d[f"{m}_hi"] for d in ds], dtype=float)
+                name = ", ".join(f"{g}={v}" for g, v in gkey) or "cells"
+                ok = np.isfinite(y)
+                if not ok.any():
+                    continue
+                (line,) = ax.plot(x[ok], y[ok], "o-", label=name)
+                band = ok & np.isfinite(lo) & np.isfinite(hi)
+                if log:
+                    band &= lo > 0
+                if band.any():
+                    ax.fill_between(x[band], lo[band], hi[band], alpha=0.2, color=line.get_color())
+            for d in refs:
+                v = d[f"{m}_mean"]
+                if np.isfinite(v) and (v > 0 or not log):
+                    ax.axhline(
+                        v,
+                        ls="--",
+                        lw=1,
+                        color="k" if d["reference"] == "perfect" else "tab:red",
+                        label=d["cell"],
+                    )
+            if log and ax.has_data():
+                ax.set_yscale("log")
+            ax.set_xlabel(f)
+            ax.set_title(label, fontsize="medium")
+            ax.grid(alpha=0.3)
+        handles, labels = axes[0].get_legend_handles_labels()
+        if handles:
+            fig.legend(
+                handles,
+                labels,
+                loc="outside lower center",
+                ncols=min(len(labels), 5),
+                fontsize="small",
+            )
+        path = out / f"{f}.png"
+        fig.savefig(path, dpi=110)
+        written.append(path)
+    return written
 
 
 def _cell_text(mean: float, lo: float, hi: float) -> str:

@@ -116,6 +116,7 @@ def test_study_run_and_report(tmp_path, capsys):
     assert main(["study", "report", str(out)]) == 0
     text = capsys.readouterr().out
     assert "| loss |" in text and "perfect" in text and "alone" in text
+    assert (out / "loss.png").read_bytes()[:4] == b"\x89PNG" and "![loss](loss.png)" in text
     study.write_text('[study]\nname = "t"\nbogus = 1\n')
     assert main(["study", "run", str(study), "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
