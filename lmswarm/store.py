@@ -43,6 +43,20 @@ COLUMNS = (
     "curves",
 )
 
+#: the REAL columns (non-finite values are stored as NULL)
+_REAL = frozenset(
+    {
+        "rmse",
+        "entropy",
+        "crb_sqrt",
+        "efficiency",
+        "bytes_per_agent_step",
+        "missed_plans",
+        "missed_measurements",
+        "wall_s",
+    }
+)
+
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS runs(
     cell TEXT NOT NULL,
@@ -160,16 +174,7 @@ class Store:
         vals = []
         for col in COLUMNS:
             v = row.get(col)
-            if col in (
-                "rmse",
-                "entropy",
-                "crb_sqrt",
-                "efficiency",
-                "bytes_per_agent_step",
-                "missed_plans",
-                "missed_measurements",
-                "wall_s",
-            ):
+            if col in _REAL:
                 v = _sql_float(v)
             vals.append(v)
         marks = ", ".join("?" * len(COLUMNS))

@@ -145,21 +145,22 @@ def apply_factor(
     elif name == "range":
         rm = None if math.isinf(v) else RangeModel(loss_range=0.7 * v, max_range=v)
         net = dataclasses.replace(net, range_model=rm)
-    elif name == "deadline":
-        sc = sc.replace(timing={"deadline_s": v})
-    elif name == "bits":
-        sc = sc.replace(quantizer={"bits": v})
-    elif name == "window":
-        sc = sc.replace(comms={"window": v})
-    elif name == "agents":
-        sc = sc.replace(scenario={"agents": v})
-    elif name == "coordination":
-        sc = sc.replace(planner={"coordination": v})
-    elif name == "method":
-        sc = sc.replace(planner={"method": v})
-    elif name == "particles":
-        sc = sc.replace(filter={"particles": v})
+    elif name in _SCENARIO_KEYS:
+        section, key = _SCENARIO_KEYS[name]
+        sc = sc.replace(**{section: {key: v}})
     return sc, net
+
+
+#: factors that set one scenario value: name -> (section, key)
+_SCENARIO_KEYS = {
+    "deadline": ("timing", "deadline_s"),
+    "bits": ("quantizer", "bits"),
+    "window": ("comms", "window"),
+    "agents": ("scenario", "agents"),
+    "coordination": ("planner", "coordination"),
+    "method": ("planner", "method"),
+    "particles": ("filter", "particles"),
+}
 
 
 # -- cells and studies -------------------------------------------------------------------------

@@ -305,28 +305,9 @@ class Netem:
             if lost:
                 c.lost += 1
                 continue
-            fifo = link.cfg.fifo
-            arrival = departure + d1
-            if fifo and arrival < link.last_arrival:
-                arrival = link.last_arrival  # FIFO child queue: never overtake
-            link.last_arrival = max(link.last_arrival, arrival)
-            payload = data
-            if c1 and nbits:
-                payload = _flip(data, b1, nbits)
-                c.corrupted += 1
-            out.append(Delivery(arrival, sender, j, payload))
-            c.delivered += 1
+            out.append(_copy(link, c, sender, j, data, departure + d1, c1, b1, nbits))
             if dup:
-                arrival2 = departure + d2
-                if fifo and arrival2 < link.last_arrival:
-                    arrival2 = link.last_arrival
-                link.last_arrival = max(link.last_arrival, arrival2)
-                payload2 = data
-                if c2 and nbits:
-                    payload2 = _flip(data, b2, nbits)
-                    c.corrupted += 1
-                out.append(Delivery(arrival2, sender, j, payload2))
-                c.delivered += 1
+                out.append(_copy(link, c, sender, j, data, departure + d2, c2, b2, nbits))
                 c.duplicated += 1
         if len(out) > 1:
             out.sort(key=_by_arrival)  # stable
@@ -391,6 +372,28 @@ class Netem:
         if P.shape != (self.n_agents, 2):
             raise ValueError(f"positions must have shape ({self.n_agents}, 2), not {P.shape}")
         return P.tolist()
+
+
+def _copy(
+    link: _Link,
+    c: LinkCounters,
+    sender: int,
+    j: int,
+    data: bytes,
+    arrival: float,
+    corrupt: bool,
+    u_bit: float,
+    nbits: int,
+) -> Delivery:
+    """One delivered copy: FIFO holds it behind the link's last arrival; maybe one bit flipped."""
+    if link.cfg.fifo and arrival < link.last_arrival:
+        arrival = link.last_arrival  # FIFO child queue: never overtake
+    link.last_arrival = max(link.last_arrival, arrival)
+    if corrupt and nbits:
+        data = _flip(data, u_bit, nbits)
+        c.corrupted += 1
+    c.delivered += 1
+    return Delivery(arrival, sender, j, data)
 
 
 def _flip(data: bytes, u: float, nbits: int) -> bytes:
