@@ -402,12 +402,13 @@ def cmd_study_run(a: argparse.Namespace) -> int:
         raise ConfigError("--jobs must be >= 1")
     out = Path(a.out or f"results/study-{study.name}")
     cells = study.cells()
+    where = f"Dask cluster {a.dask}" if a.dask else f"{a.jobs} jobs"
     print(
         f"lmswarm study: {study.name}: {len(cells)} cells x {study.replicates} replicates, "
-        f"{a.jobs} jobs -> {out}"
+        f"{where} -> {out}"
     )
     try:
-        n = run_study(study, out, a.jobs, progress=not a.quiet)
+        n = run_study(study, out, a.jobs, progress=not a.quiet, dask=a.dask)
     except KeyboardInterrupt:
         print(
             f"\ninterrupted: finished replicates are in {out}/study.sqlite; run the same "
@@ -459,6 +460,12 @@ def make_parser() -> argparse.ArgumentParser:
     q.add_argument("file", help="study TOML file, e.g. studies/loss.toml")
     q.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes")
     q.add_argument("--out", metavar="DIR", help="output folder (default results/study-NAME)")
+    q.add_argument(
+        "--dask",
+        metavar="ADDRESS",
+        help="run replicates on the Dask cluster with this scheduler (e.g. tcp://host:8786) "
+        'instead of local processes; needs pip install "lmswarm[dask]"',
+    )
     q.add_argument("--quiet", action="store_true", help="no progress output")
     q.set_defaults(func=cmd_study_run)
     q = ssub.add_parser("report", help="tables per factor from a study folder (report.md)")

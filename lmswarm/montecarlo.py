@@ -73,11 +73,21 @@ def _worker(args: tuple[Scenario, int, int, str]) -> tuple[int, str]:
 
 
 def run_tasks(
-    worker: Callable[[Any], Any], tasks: list, jobs: int, on_result: Callable[[Any], None]
+    worker: Callable[[Any], Any],
+    tasks: list,
+    jobs: int,
+    on_result: Callable[[Any], None],
+    dask: str | None = None,
 ) -> None:
-    """``worker(t)`` for every task, in ``jobs`` processes; ``on_result`` runs in this process
-    as each one finishes (in completion order). On an interrupt the pending ones are cancelled.
+    """``worker(t)`` for every task, in ``jobs`` processes (or on the Dask cluster whose
+    scheduler is at ``dask``); ``on_result`` runs in this process as each one finishes (in
+    completion order). On an interrupt the pending ones are cancelled.
     """
+    if dask is not None:
+        from lmswarm.cluster import run_tasks_dask
+
+        run_tasks_dask(worker, tasks, dask, on_result)
+        return
     if jobs <= 1:
         for t in tasks:
             on_result(worker(t))

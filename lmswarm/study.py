@@ -431,8 +431,15 @@ def _worker(args: tuple[Cell, int, int]) -> dict[str, Any]:
     return run_replicate(*args)
 
 
-def run_study(study: Study, out: str | Path, jobs: int = 1, progress: bool = True) -> int:
-    """Run every missing (cell, replicate) of ``study`` into ``out/study.sqlite``.
+def run_study(
+    study: Study,
+    out: str | Path,
+    jobs: int = 1,
+    progress: bool = True,
+    dask: str | None = None,
+) -> int:
+    """Run every missing (cell, replicate) of ``study`` into ``out/study.sqlite``, in ``jobs``
+    local processes or on the Dask cluster whose scheduler is at ``dask`` (same rows either way).
 
     Each finished replicate is committed by this (the parent) process as it comes back, so an
     interrupted run resumes where it stopped and ends with the rows an uninterrupted run
@@ -461,7 +468,7 @@ def run_study(study: Study, out: str | Path, jobs: int = 1, progress: bool = Tru
             store.add(row)  # one committed transaction per replicate
             bar.update()
 
-        run_tasks(_worker, tasks, jobs, done_one)
+        run_tasks(_worker, tasks, jobs, done_one, dask=dask)
     return len(tasks)
 
 

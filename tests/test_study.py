@@ -257,3 +257,35 @@ def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
     assert full_rows(killed) == full_rows(clean)
     cells = {c for c, *_ in key_rows(killed)}
     assert {"perfect", "alone"} <= cells
+
+
+# -- Dask ----------------------------------------------------------------------------------------
+def test_dask_cluster_gives_the_rows_of_local_processes(tmp_path, monkeypatch):
+    distributed = pytest.importorskip("distributed")
+    import lmswarm.cluster
+
+    two = Study.from_toml(write(tmp_path, TINY.replace("replicates = 3", "replicates = 2")))
+    one = Study.from_toml(
+        write(tmp_path, TINY.replace("replicates = 3", "replicates = 1"), "1.toml")
+    )
+    local, mixed = tmp_path / "local", tmp_path / "mixed"
+    assert run_study(two, local, jobs=2, progress=False) == 8
+    assert run_study(one, mixed, jobs=1, progress=False) == 4  # replicate 0 here ...
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+    ) as cluster:
+        addr = cluster.scheduler_address
+        assert run_study(two, mixed, progress=False, dask=addr) == 4  # ... replicate 1 there
+        assert run_study(two, mixed, progress=False, dask=addr) == 0
+        # a worker with other code is refused before anything runs
+        monkeypatch.setattr(lmswarm.cluster, "code_digest", lambda: "0" * 16)
+        with pytest.raises(ConfigError, match="not this lmswarm"):
+            run_study(two, tmp_path / "other", progress=False, dask=addr)
+    assert full_rows(mixed) == full_rows(local)
+
+
+def test_dask_unreachable_scheduler_is_one_config_error(tmp_path):
+    pytest.importorskip("distributed")
+    st = Study.from_toml(write(tmp_path, TINY.replace("replicates = 3", "replicates = 1")))
+    with pytest.raises(ConfigError, match="cannot reach the Dask scheduler"):
+        run_study(st, tmp_path / "o", progress=False, dask="tcp://127.0.0.1:9")
