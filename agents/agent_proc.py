@@ -241,14 +241,12 @@ class AgentProcess:
             "plan": list(psi.plan),
             "decision_s": core.decision_time if k < K else 0.0,
             "fuse_s": list(core.fuse_time),
-            # wall-clock milestones of this tick, s after the tick message was handled:
-            # measurement back, earlier plans in, own packet sent, all packets in, reported
+            # wall-clock milestones of this tick, CLOCK_MONOTONIC seconds (one clock for every
+            # process on a host): tick message handled, measurement back, earlier plans in,
+            # own packet sent, all packets in, report sent
             "timing": [
-                t_meas - t_start,
-                t_ready - t_start,
-                t_sent - t_start,
-                t_all - t_start,
-                self._now() - t_start,
+                self.t0 + t
+                for t in (t_start, t_meas, t_ready, t_sent, t_all, self._now())
             ],
             "est": [float(v) for v in mean],
             "cov": [float(v) for v in cov.ravel()],

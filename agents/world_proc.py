@@ -94,6 +94,8 @@ class WorldProcess:
         plans = np.full((K, n, T), -1, dtype=np.int16)
         decision_s = np.zeros((K, n))
         fuse_s = np.zeros((K + 1, n, 2))
+        timeline = np.full((K + 1, n, 6), np.nan)  # the agents' "timing" milestones
+        tick_t = np.full(K + 1, np.nan)  # CLOCK_MONOTONIC when tick k was published
         outcomes = np.full((K + 1, n), -1, dtype=np.int32)
         N = 1 if sc.planner.method == "iekf" else sc.filter.particles  # a Gaussian: no cloud
         particles = np.full((n, N, 3), np.nan)
@@ -128,6 +130,7 @@ class WorldProcess:
                 cov[k, i] = np.reshape(r["cov"], (2, 2))
                 outcomes[k, i] = r["outcome"]
                 fuse_s[k, i] = r.get("fuse_s", (0.0, 0.0))
+                timeline[k, i] = r.get("timing", np.nan)
                 positions[i] = (r["state"][0], r["state"][1])
                 if k < K:
                     plans[k, i, : len(r["plan"])] = r["plan"][:T]
@@ -155,7 +158,7 @@ class WorldProcess:
             order = sorted(alive)
             if not order:
                 raise RuntimeError(f"every agent was lost by tick {k}")
-            t_tick = time.monotonic()
+            t_tick = tick_t[k] = time.monotonic()
             self.tick_pub.put(P.tick_msg(k, order, positions))
             end = t_tick + (period if pace == "realtime" else tick_timeout)
             while True:
@@ -181,6 +184,8 @@ class WorldProcess:
             "outcomes": outcomes,
             "particles": particles,
             "weights": weights,
+            "timeline": timeline,
+            "tick_t": tick_t,
         }
         return self._result(record, counters, lost, time.perf_counter() - t_run)
 

@@ -103,6 +103,7 @@ def bench(n: int, steps: int, particles: int, seed: int, timeout: float) -> dict
             with np.load(out / "result.npz") as z:
                 decision_s = z["decision_s"]  # (K, n)
                 fuse_s = z["fuse_s"][:steps]  # (K, n, 2): before planning, at tick end
+                tick_t, timeline = z["tick_t"], z["timeline"]
             summary = json.loads((out / "summary.json").read_text())
         finally:
             _stop(procs)
@@ -132,7 +133,39 @@ def bench(n: int, steps: int, particles: int, seed: int, timeout: float) -> dict
         "median_fusion_ms": round(float(np.median(compute - decision_s.sum(axis=1))) * 1e3, 2),
         "comm_overhead_ms": round(float(np.median(ticks - compute[timed])) * 1e3, 2),
         "wall_s": summary.get("wall_s"),
+        "path_ms": critical_path(tick_t, timeline, decision_s, fuse_s),
     }
+
+
+def critical_path(
+    tick_t: np.ndarray, tl: np.ndarray, decision_s: np.ndarray, fuse_s: np.ndarray
+) -> dict:
+    """Median over planning ticks of each stretch of the tick's critical path, in ms, from the
+    world's tick publication times ``tick_t`` (K+1,) and the agents' milestones ``tl``
+    (K+1, n, 6: tick handled, measured, earlier plans in, sent, all in, reported), all on one
+    CLOCK_MONOTONIC (sequential order 0..n-1, no agent lost)."""
+    K = decision_s.shape[0]
+    k = np.arange(K - 1)  # ticks k with a next tick k + 1 to end them
+    t = tl[k]
+    hops = t[:, 1:, 2] - t[:, :-1, 3]  # agent q-1 sent -> agent q has the earlier plans
+    # decide() beyond its fusion and planning: building, encoding and putting the packet
+    send = t[:, :, 3] - t[:, :, 2] - decision_s[k] - fuse_s[k, :, 0]
+    parts = {
+        "tick_to_agent0": t[:, 0, 0] - tick_t[k],
+        "agent0_measure_and_fuse": t[:, 0, 2] - t[:, 0, 0],
+        "planning_sum": decision_s[k].sum(axis=1),
+        "fusion_before_planning_sum": fuse_s[k, :, 0].sum(axis=1),
+        "send_sum": send.sum(axis=1),
+        "hops_sum": hops.sum(axis=1),
+        "last_sent_to_all_in": t[:, :, 4].max(axis=1) - t[:, -1, 3],
+        "all_in_to_reported": t[:, :, 5].max(axis=1) - t[:, :, 4].max(axis=1),
+        "end_fusion_max": fuse_s[k, :, 1].max(axis=1),
+        "reported_to_next_tick": tick_t[k + 1] - t[:, :, 5].max(axis=1),
+        "tick": tick_t[k + 1] - tick_t[k],
+    }
+    out = {name: round(float(np.median(v)) * 1e3, 3) for name, v in parts.items()}
+    out["hop_median"] = round(float(np.median(hops)) * 1e3, 3)
+    return out
 
 
 def main() -> None:

@@ -56,6 +56,11 @@ class RunResult:
     wall_s: float
     counters: dict[str, Any] = field(default_factory=dict)
     fuse_s: np.ndarray | None = None  # (K+1, n, 2) s fusing before planning / at tick end
+    # real swarm only (agents/): tick_t (K+1,) when the world published tick k, timeline
+    # (K+1, n, 6) each agent's milestones in tick k (tick handled, measured, earlier plans in,
+    # sent, all in, reported), all CLOCK_MONOTONIC seconds
+    tick_t: np.ndarray | None = None
+    timeline: np.ndarray | None = None
 
     def summary(self) -> dict[str, Any]:
         rm, cr = float(self.rmse[-1]), float(self.crb[-1])
@@ -87,6 +92,8 @@ class RunResult:
                 "plans",
                 "decision_s",
                 "fuse_s",
+                "tick_t",
+                "timeline",
                 "outcomes",
                 "particles",
                 "weights",
