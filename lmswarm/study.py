@@ -479,6 +479,11 @@ def _list_keys(study: Study) -> list[str]:
     return keys + [k for k, _ in study.grid if k not in keys]
 
 
+def _minor_label(v: float, _pos: object) -> str:
+    """Label log-axis minor ticks at 2 and 5 times a power of ten only."""
+    return f"{v:g}" if f"{v:.0e}"[0] in "25" else ""
+
+
 # -- report ------------------------------------------------------------------------------------
 METRICS = ("rmse", "entropy", "efficiency", "bytes_per_agent_step", "missed_plans")
 
@@ -543,6 +548,7 @@ def _plots(out: Path, factors: list[str], result: list[dict[str, Any]]) -> list[
     """One PNG per numeric factor: each metric against it, a line (with its 95% interval) per
     combination of the other factors, and the reference arms as dashed lines."""
     from matplotlib.figure import Figure
+    from matplotlib.ticker import FuncFormatter
 
     grid = [d for d in result if d["reference"] is None]
     refs = [d for d in result if d["reference"] is not None]
@@ -588,6 +594,8 @@ def _plots(out: Path, factors: list[str], result: list[dict[str, Any]]) -> list[
                     )
             if log and ax.has_data():
                 ax.set_yscale("log")
+                ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))  # not 10^1
+                ax.yaxis.set_minor_formatter(FuncFormatter(_minor_label))
             ax.set_xlabel(f)
             ax.set_title(label, fontsize="medium")
             ax.grid(alpha=0.3)
