@@ -3,18 +3,16 @@
 Per tick published by the world: ask the world's seeker for the measurement at s_k, wait (on
 the wall clock, at most until t + (q + 1) * deadline_s for order position q) for the tick's
 Psi of the agents before it, plan and publish its own Psi, wait for the rest of the tick's
-packets (at most until t + (n + 1) * deadline_s), ask for the next measurement, fuse, fly,
-and report to the world on the instrumentation key. A tick message that arrives meanwhile is
-queued, never cuts a wait short. Incoming Psi bytes pass through this receiver's netem links
-(one per sender, with that sender's rate cap) before the core sees them; the inbox wakes the
-main loop only for the packet that can end its wait (:mod:`agents.inbox`).
+packets (at most until t + (n + 1) * deadline_s), fuse, fly, and report to the world on the
+instrumentation key. Incoming Psi bytes pass through this receiver's netem links (one per
+sender, with that sender's rate cap) before the core sees them.
 """
 
 from __future__ import annotations
 
-import collections
 import heapq
 import itertools
+import queue
 import sys
 import time
 
@@ -22,7 +20,6 @@ import numpy as np
 import zenoh
 
 from agents import protocol as P
-from agents.inbox import Inbox
 from lmswarm.agent import AgentCore
 from lmswarm.config import Scenario
 from lmswarm.seeker import Measurement
@@ -51,8 +48,7 @@ class AgentProcess:
             agent_id, sc, s0[agent_id], seed, list(range(n_agents)), run, dict(enumerate(s0))
         )
         self.net = Netem(netem_cfg, n_agents, seed, run)
-        self.inbox = Inbox()  # (kind, payload) from Zenoh callbacks
-        self.ticks: collections.deque[bytes] = collections.deque()  # tick messages to take
+        self.inbox: queue.Queue = queue.Queue()  # (kind, payload) from Zenoh callbacks
         self.due: list = []  # heap of (t_arrival, n, sender, data) after netem
         self.count = itertools.count()
         self.positions = np.zeros((n_agents, 2))
@@ -84,8 +80,7 @@ class AgentProcess:
     def _on_psi(self, sample: zenoh.Sample) -> None:
         sender = P.agent_id_from_key(str(sample.key_expr))
         if sender is not None and sender != self.id:
-            t = time.monotonic() - self.t0
-            self.inbox.put("psi", (t, sender, sample.payload.to_bytes()), sender)
+            self.inbox.put(("psi", (time.monotonic() - self.t0, sender, sample.payload.to_bytes())))
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         j = P.agent_id_from_key(str(sample.key_expr))
@@ -96,7 +91,7 @@ class AgentProcess:
                 self.peers.add(j)
 
     def _on_tick(self, sample: zenoh.Sample) -> None:
-        self.inbox.put("tick", sample.payload.to_bytes())
+        self.inbox.put(("tick", sample.payload.to_bytes()))
 
     # -- packet path ---------------------------------------------------------------------------
     def _now(self) -> float:
@@ -119,47 +114,44 @@ class AgentProcess:
                 if psi.tick < self.core.k:
                     self.net.mark_late(sender, self.id)
 
-    def _pump(self, until: float, k: int, need: set[int]) -> None:
-        """Process arrivals until the tick-k packets of every sender in ``need`` are delivered
-        or the wall time ``until``. A tick message meanwhile is queued, not obeyed: in barrier
-        pacing the world starts tick k + 1 once every Psi of tick k is on the wire, and this
-        agent still waits for them (or its deadline) before it takes the next tick."""
-        seen = self.tick_seen.setdefault(k, set())
+    def _pump(self, until: float, done) -> dict | None:
+        """Process arrivals until ``done()`` or the wall time ``until``; returns a tick message
+        if one arrives meanwhile (the caller handles it)."""
         while True:
-            self._take()
             self._deliver_due()
-            if need <= seen:
-                return
+            if done():
+                return None
             now = self._now()
-            if now >= until:
-                return
             wait = min(until - now, (self.due[0][0] - now) if self.due else 0.05, 0.05)
-            # wake only for the last awaited sender still on the wire (not already due here)
-            pending = {sender for _, _, sender, _ in self.due}
-            self.inbox.wait(max(wait, 0.0005), need - seen - pending)
-
-    def _take(self) -> None:
-        """Admit every queued packet through netem; queue the tick messages."""
-        for kind, payload in self.inbox.drain():
+            if now >= until:
+                return None
+            try:
+                kind, payload = self.inbox.get(timeout=max(wait, 0.0005))
+            except queue.Empty:
+                continue
             if kind == "psi":
                 self._admit(*payload)
             else:
-                self.ticks.append(payload)
+                return payload
 
     # -- main loop -----------------------------------------------------------------------------
     def run(self) -> int:
+        pending_tick = None
         started = False
-        last_hello = -1.0
         while True:
-            self._take()
-            if not self.ticks:
-                if not started and self._now() - last_hello >= 0.1:
-                    # tell the world how many peers this agent sees
-                    self.rep.put(P.pack({"i": self.id, "hello": len(self.peers)}))
-                    last_hello = self._now()
-                self.inbox.wait(0.1, set())  # between ticks only a tick wakes us
-                continue
-            k, order, positions, stop = P.parse_tick(self.ticks.popleft())
+            if pending_tick is None:
+                try:
+                    kind, payload = self.inbox.get(timeout=0.1)
+                except queue.Empty:
+                    if not started:  # tell the world how many peers this agent sees
+                        self.rep.put(P.pack({"i": self.id, "hello": len(self.peers)}))
+                    continue
+                if kind == "psi":
+                    self._admit(*payload)
+                    continue
+                pending_tick = payload
+            k, order, positions, stop = P.parse_tick(pending_tick)
+            pending_tick = None
             if stop:
                 return 0
             for i, p in positions.items():
@@ -168,16 +160,16 @@ class AgentProcess:
             if self.id not in order:
                 continue
             started = True
-            self._tick(k, order)
+            pending_tick = self._tick(k, order)
 
-    def _query_payload(self, k: int, s: np.ndarray | None = None) -> bytes:
-        s = self.core.s if s is None else s
+    def _query_payload(self, k: int) -> bytes:
+        s = self.core.s
         return P.pack([k, float(s[0]), float(s[1]), float(s[2])])
 
-    def _prefetch(self, k: int, s: np.ndarray) -> None:
-        """Ask the world now for the measurement at tick k from the pose ``s`` this agent is
-        about to fly to, so the answer is in hand when tick k starts (the world's draw
-        depends only on agent, tick and pose, so asking early changes nothing)."""
+    def _prefetch(self, k: int) -> None:
+        """Ask the world now for the measurement at tick k from the pose just reached, so the
+        answer is in hand when tick k starts (the world's draw depends only on agent, tick
+        and pose, so asking early changes nothing)."""
 
         def on_reply(reply: zenoh.Reply) -> None:
             if reply.ok is not None and k not in self._z_cache:
@@ -186,7 +178,7 @@ class AgentProcess:
         self.s.get(
             P.key(self.swarm, "seeker", self.id),
             on_reply,
-            payload=self._query_payload(k, s),
+            payload=self._query_payload(k),
             timeout=2.0,
         )
 
@@ -215,7 +207,7 @@ class AgentProcess:
         det, rss, bear = P.unpack(data)
         return Measurement(bool(det), float(rss), float(bear))
 
-    def _tick(self, k: int, order: list[int]) -> None:
+    def _tick(self, k: int, order: list[int]) -> bytes | None:
         sc, core = self.sc, self.core
         t_start = self._now()
         core.order = order
@@ -225,19 +217,20 @@ class AgentProcess:
         q = order.index(self.id)
         K = sc.scenario.n_steps
         dl = sc.timing.deadline_s
+        seen = self.tick_seen.setdefault(k, set())
         earlier, later = set(order[:q]), set(order[q + 1 :])
-        if k < K:
-            self._pump(t_start + (q + 1) * dl, k, earlier)
+        nxt = self._pump(t_start + (q + 1) * dl, lambda: earlier <= seen) if k < K else None
         t_ready = self._now()
         psi = core.decide() if k < K else core.report()
         self.pub.put(core.codec.encode(psi))
         t_sent = self._now()
         others = earlier | later  # the end of the tick: every peer's packet of tick k
-        self._pump(t_start + (len(order) + 1) * dl, k, others)
+        if nxt is None:
+            nxt = self._pump(t_start + (len(order) + 1) * dl, lambda: others <= seen)
         t_all = self._now()
-        if k < K:
-            self._prefetch(k + 1, core.next_state())
         core.end_tick()
+        if k < K:
+            self._prefetch(k + 1)
         self.tick_seen.pop(k - 2, None)
         mean, cov = core.estimate()
         rep = {
@@ -269,6 +262,7 @@ class AgentProcess:
             rep["particles"] = X.astype(np.float64).tobytes()
             rep["weights"] = W.astype(np.float64).tobytes()
         self.rep.put(P.pack(rep))
+        return nxt
 
     def close(self) -> None:
         self.token.undeclare()

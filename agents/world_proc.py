@@ -2,10 +2,8 @@
 
 It serves each agent's measurement through a queryable (drawn from the world's stream for
 that agent and tick, so arrival order does not matter), waits until every agent is alive and
-sees all its peers, then publishes ticks: ``barrier`` pacing starts tick k+1 as soon as every
-live agent's Psi of tick k is on the wire (it watches the Psi keys; the agents queue the tick
-until they have finished tick k) and ends the last tick when every agent has reported it,
-``realtime`` publishes every ``period`` seconds. An agent whose liveliness
+sees all its peers, then publishes ticks: ``barrier`` pacing starts tick k+1 when every live
+agent has reported tick k, ``realtime`` every ``period`` seconds. An agent whose liveliness
 token disappears is dropped from the coordination order from the next tick on, and the time
 and tick it was lost are recorded. At the end it writes the same results as the simulator.
 """
@@ -22,7 +20,6 @@ import numpy as np
 import zenoh
 
 from agents import protocol as P
-from lmswarm.codec import Codec, PacketError
 from lmswarm.config import Scenario
 from lmswarm.metrics import crb_sqrt, fisher_information, gaussian_entropy
 from lmswarm.simulator import RunResult
@@ -41,13 +38,11 @@ class WorldProcess:
     ):
         self.s, self.sc, self.seed, self.n, self.swarm = session, sc, seed, n_agents, swarm
         self.world = World(sc, seed, run)
-        self.codec = Codec(self.world.model.L, sc.comms.key_bytes)
         self.events: queue.Queue = queue.Queue()
         self.served = 0
         self.q = session.declare_queryable(P.key(swarm, "seeker", "*"), self._on_query)
         self.subs = [
             session.declare_subscriber(P.key(swarm, "report", "*"), self._on_report),
-            session.declare_subscriber(P.key(swarm, "psi", "*"), self._on_psi),
             session.liveliness().declare_subscriber(
                 P.key(swarm, "alive", "agent", "*"), self._on_alive, history=True
             ),
@@ -71,11 +66,6 @@ class WorldProcess:
 
     def _on_report(self, sample: zenoh.Sample) -> None:
         self.events.put(("report", sample.payload.to_bytes()))
-
-    def _on_psi(self, sample: zenoh.Sample) -> None:
-        j = P.agent_id_from_key(str(sample.key_expr))
-        if j is not None:
-            self.events.put(("psi", (j, sample.payload.to_bytes())))
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         i = P.agent_id_from_key(str(sample.key_expr))
@@ -116,8 +106,7 @@ class WorldProcess:
 
         deadline = time.monotonic() + wait_s
         k_now = -1
-        reported: set[int] = set()  # agents whose report of tick k_now is in
-        sent: set[int] = set()  # agents whose Psi of tick k_now is on the wire
+        reported: set[int] = set()
 
         def handle(ev) -> None:
             kind, val = ev
@@ -136,13 +125,13 @@ class WorldProcess:
                         ready.add(i)
                     return
                 k = int(r["k"])
-                positions[i] = (r["state"][0], r["state"][1])
                 states[k, i] = r["state"]
                 est[k, i] = r["est"]
                 cov[k, i] = np.reshape(r["cov"], (2, 2))
                 outcomes[k, i] = r["outcome"]
                 fuse_s[k, i] = r.get("fuse_s", (0.0, 0.0))
                 timeline[k, i] = r.get("timing", np.nan)
+                positions[i] = (r["state"][0], r["state"][1])
                 if k < K:
                     plans[k, i, : len(r["plan"])] = r["plan"][:T]
                     decision_s[k, i] = r["decision_s"]
@@ -152,14 +141,6 @@ class WorldProcess:
                 counters[i] = r["counters"]
                 if k == k_now:
                     reported.add(i)
-            elif kind == "psi":
-                j, data = val
-                try:
-                    psi = self.codec.decode(data)
-                except PacketError:
-                    return  # the agents count what does not decode; the world ignores it
-                if psi.sender == j and psi.tick == k_now:
-                    sent.add(j)
 
         # wait until every agent is alive and sees all its peers
         while not (len(ready) == n and len(alive) == n):
@@ -173,7 +154,7 @@ class WorldProcess:
                 handle(self.events.get(timeout=min(left, 0.1)))
         for k in range(K + 1):
             k_now = k
-            reported, sent = set(), set()
+            reported = set()
             order = sorted(alive)
             if not order:
                 raise RuntimeError(f"every agent was lost by tick {k}")
@@ -181,10 +162,7 @@ class WorldProcess:
             self.tick_pub.put(P.tick_msg(k, order, positions))
             end = t_tick + (period if pace == "realtime" else tick_timeout)
             while True:
-                # barrier: a planning tick is over for the world once every live agent's Psi
-                # is out (each agent still finishes the tick, its deadlines included, before
-                # it takes the next one from its queue); the last tick needs every report
-                if pace == "barrier" and alive <= (sent if k < K else reported):
+                if pace == "barrier" and alive <= reported:
                     break
                 left = end - time.monotonic()
                 if left <= 0:

@@ -10,9 +10,8 @@ ticks). With sequential coordination a tick's planning path is the SUM of the ag
 decision times (each plans after the ones before it), read from ``result.npz``
 ``decision_s`` (K, n); overhead = median tick - median per-tick sum. The filter updates are on
 that path too (``fuse_s``): comm_overhead = median over ticks of (tick - the agents' fusion and
-planning in order - the first agent's end-of-tick fusion, which it finishes before it can
-start the next tick; the others' run meanwhile), i.e. Zenoh, codec, netem, the seeker
-queries, reporting, and the scheduling of N processes on the machine's cores.
+planning in order - the end-of-tick fusions, run in parallel on the cores), i.e. Zenoh, codec,
+netem, the seeker queries, reporting and process scheduling.
 
 Prints one JSON object per line: {"bench": "swarm_tick", "agents": N, "median_tick_ms": ...,
 "median_planning_ms": ..., "median_max_decision_ms": ..., "overhead_ms": ...}.
@@ -22,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -51,12 +51,14 @@ def _stop(procs: list[subprocess.Popen]) -> None:
             p.wait()
 
 
-def bench(n: int, steps: int, particles: int, seed: int, timeout: float) -> dict:
+def bench(
+    n: int, steps: int, particles: int, seed: int, timeout: float, method: str = "proposed"
+) -> dict:
     swarm = f"bench{n}"
     ports = free_ports(n + 1)
     ep = [f"tcp/127.0.0.1:{p}" for p in ports]
     common = ["--agents", str(n), "--steps", str(steps), "--particles", str(particles)]
-    common += ["--seed", str(seed), "--swarm", swarm]
+    common += ["--seed", str(seed), "--swarm", swarm, "--method", method]
     arrivals: dict[int, float] = {}
     world_up = threading.Event()
 
@@ -114,12 +116,16 @@ def bench(n: int, steps: int, particles: int, seed: int, timeout: float) -> dict
     median_tick = float(np.median(ticks))
     planning = float(np.median(decision_s.sum(axis=1)))
     # the tick's compute on the critical path: every agent's fusion + planning in order, then
-    # the first agent's end-of-tick fusion (agents report done before they fuse, so the
-    # others' end-of-tick fusions overlap the next tick)
-    compute = (decision_s + fuse_s[..., 0]).sum(axis=1) + fuse_s[:, 0, 1]
+    # the end-of-tick fusions, which run in parallel on the machine's cores
+    end = fuse_s[..., 1]
+    cores = os.cpu_count() or 1
+    compute = (decision_s + fuse_s[..., 0]).sum(axis=1) + np.maximum(
+        end.max(axis=1), end.sum(axis=1) / cores
+    )
     return {
         "bench": "swarm_tick",
         "agents": n,
+        "method": method,
         "steps": steps,
         "particles": particles,
         "ticks_timed": len(ticks),
@@ -139,7 +145,7 @@ def critical_path(
 ) -> dict:
     """Median over planning ticks of each stretch of the tick's critical path, in ms, from the
     world's tick publication times ``tick_t`` (K+1,) and the agents' milestones ``tl``
-    (K+1, n, 6: tick handled, measured, earlier plans in, sent, all in, reported), on one
+    (K+1, n, 6: tick handled, measured, earlier plans in, sent, all in, reported), all on one
     CLOCK_MONOTONIC (sequential order 0..n-1, no agent lost)."""
     K = decision_s.shape[0]
     k = np.arange(K - 1)  # ticks k with a next tick k + 1 to end them
@@ -155,8 +161,9 @@ def critical_path(
         "send_sum": send.sum(axis=1),
         "hops_sum": hops.sum(axis=1),
         "last_sent_to_all_in": t[:, :, 4].max(axis=1) - t[:, -1, 3],
-        "last_sent_to_next_tick": tick_t[k + 1] - t[:, -1, 3],
-        "agent0_end_of_tick": tl[k + 1, 0, 0] - t[:, 0, 4],  # end fusion, report
+        "all_in_to_reported": t[:, :, 5].max(axis=1) - t[:, :, 4].max(axis=1),
+        "end_fusion_max": fuse_s[k, :, 1].max(axis=1),
+        "reported_to_next_tick": tick_t[k + 1] - t[:, :, 5].max(axis=1),
         "tick": tick_t[k + 1] - tick_t[k],
     }
     out = {name: round(float(np.median(v)) * 1e3, 3) for name, v in parts.items()}
@@ -171,11 +178,16 @@ def main() -> None:
     ap.add_argument("--particles", type=int, default=200)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument(
+        "--method",
+        default="proposed",
+        help="planner; 'random' plans in microseconds, so the tick is all overhead and fusion",
+    )
+    ap.add_argument(
         "--timeout", type=float, default=120.0, help="seconds for the processes to come up"
     )
     a = ap.parse_args()
     for n in a.agents:
-        print(json.dumps(bench(n, a.steps, a.particles, a.seed, a.timeout)), flush=True)
+        print(json.dumps(bench(n, a.steps, a.particles, a.seed, a.timeout, a.method)), flush=True)
 
 
 if __name__ == "__main__":

@@ -162,12 +162,6 @@ class AgentCore:
         self._action = None
         return self._packet()
 
-    def next_state(self) -> np.ndarray:
-        """s_{k+1}, the state :meth:`end_tick` flies to (s_k when no action is pending)."""
-        if self._action is None:
-            return self.s
-        return step(self.s, self._action, self.sc.dynamics)
-
     def end_tick(self) -> None:
         t0 = time.perf_counter()
         self._fuse()
