@@ -34,6 +34,7 @@ import zenoh
 
 from agents import protocol as P
 from agents.launcher import free_ports
+from agents.timeline import critical_path
 from agents.zconf import make_config
 
 CLI = [sys.executable, "-m", "lmswarm.cli"]
@@ -138,37 +139,6 @@ def bench(
         "wall_s": summary.get("wall_s"),
         "path_ms": critical_path(tick_t, timeline, decision_s, fuse_s),
     }
-
-
-def critical_path(
-    tick_t: np.ndarray, tl: np.ndarray, decision_s: np.ndarray, fuse_s: np.ndarray
-) -> dict:
-    """Median over planning ticks of each stretch of the tick's critical path, in ms, from the
-    world's tick publication times ``tick_t`` (K+1,) and the agents' milestones ``tl``
-    (K+1, n, 6: tick handled, measured, earlier plans in, sent, all in, reported), all on one
-    CLOCK_MONOTONIC (sequential order 0..n-1, no agent lost)."""
-    K = decision_s.shape[0]
-    k = np.arange(K - 1)  # ticks k with a next tick k + 1 to end them
-    t = tl[k]
-    hops = t[:, 1:, 2] - t[:, :-1, 3]  # agent q-1 sent -> agent q has the earlier plans
-    # decide() beyond its fusion and planning: building, encoding and putting the packet
-    send = t[:, :, 3] - t[:, :, 2] - decision_s[k] - fuse_s[k, :, 0]
-    parts = {
-        "tick_to_agent0": t[:, 0, 0] - tick_t[k],
-        "agent0_measure_and_fuse": t[:, 0, 2] - t[:, 0, 0],
-        "planning_sum": decision_s[k].sum(axis=1),
-        "fusion_before_planning_sum": fuse_s[k, :, 0].sum(axis=1),
-        "send_sum": send.sum(axis=1),
-        "hops_sum": hops.sum(axis=1),
-        "last_sent_to_all_in": t[:, :, 4].max(axis=1) - t[:, -1, 3],
-        "all_in_to_reported": t[:, :, 5].max(axis=1) - t[:, :, 4].max(axis=1),
-        "end_fusion_max": fuse_s[k, :, 1].max(axis=1),
-        "reported_to_next_tick": tick_t[k + 1] - t[:, :, 5].max(axis=1),
-        "tick": tick_t[k + 1] - tick_t[k],
-    }
-    out = {name: round(float(np.median(v)) * 1e3, 3) for name, v in parts.items()}
-    out["hop_median"] = round(float(np.median(hops)) * 1e3, 3)
-    return out
 
 
 def main() -> None:

@@ -313,6 +313,10 @@ def cmd_world(a: argparse.Namespace) -> int:
     lost = s.get("lost_agents")
     if lost:
         print("lost agents: " + ", ".join(f"{i} at tick {v['tick']}" for i, v in lost.items()))
+    elif a.pace == "barrier" and n >= 2 and sc.scenario.n_steps >= 2:
+        from agents.timeline import critical_path, format_path
+
+        print(format_path(critical_path(res.tick_t, res.timeline, res.decision_s, res.fuse_s)))
     if a.out:
         print("wrote " + ", ".join(_write_run(res, sc, Path(a.out), a.plot)))
     return 0

@@ -146,6 +146,7 @@ def test_swarm_over_zenoh_equals_the_simulator(tmp_path):
     )
     assert r.returncode == 0, r.stderr
     assert "final RMSE" in r.stdout
+    assert "a hop between planners" in r.stdout  # the critical path line of a barrier run
     sim = simulate(
         Scenario().replace(scenario={"agents": 3, "n_steps": 6}, filter={"particles": 60}), 2
     )
