@@ -25,54 +25,30 @@ from lmswarm.config import ConfigError
 DB_NAME = "study.sqlite"
 CURVE_NAMES = ("rmse", "entropy", "crb")
 
-#: the columns of ``runs``, in table order
-COLUMNS = (
-    "cell",
-    "replicate",
-    "seed",
-    "factors_json",
-    "rmse",
-    "entropy",
-    "crb_sqrt",
-    "efficiency",
-    "bytes_per_agent_step",
-    "missed_plans",
-    "missed_measurements",
-    "links_json",
-    "wall_s",
-    "curves",
+#: the columns of ``runs``, in table order, with their SQLite types
+_RUNS = (
+    ("cell", "TEXT NOT NULL"),
+    ("replicate", "INT NOT NULL"),
+    ("seed", "INT"),
+    ("factors_json", "TEXT"),
+    ("rmse", "REAL"),
+    ("entropy", "REAL"),
+    ("crb_sqrt", "REAL"),
+    ("efficiency", "REAL"),
+    ("bytes_per_agent_step", "REAL"),
+    ("missed_plans", "REAL"),
+    ("missed_measurements", "REAL"),
+    ("links_json", "TEXT"),
+    ("wall_s", "REAL"),
+    ("curves", "BLOB"),
 )
-
+COLUMNS = tuple(name for name, _ in _RUNS)
 #: the REAL columns (non-finite values are stored as NULL)
-_REAL = frozenset(
-    {
-        "rmse",
-        "entropy",
-        "crb_sqrt",
-        "efficiency",
-        "bytes_per_agent_step",
-        "missed_plans",
-        "missed_measurements",
-        "wall_s",
-    }
-)
+_REAL = frozenset(name for name, kind in _RUNS if kind == "REAL")
 
-_SCHEMA = """
+_SCHEMA = f"""
 CREATE TABLE IF NOT EXISTS runs(
-    cell TEXT NOT NULL,
-    replicate INT NOT NULL,
-    seed INT,
-    factors_json TEXT,
-    rmse REAL,
-    entropy REAL,
-    crb_sqrt REAL,
-    efficiency REAL,
-    bytes_per_agent_step REAL,
-    missed_plans REAL,
-    missed_measurements REAL,
-    links_json TEXT,
-    wall_s REAL,
-    curves BLOB,
+    {", ".join(f"{name} {kind}" for name, kind in _RUNS)},
     PRIMARY KEY(cell, replicate)
 );
 CREATE TABLE IF NOT EXISTS cells(
