@@ -52,7 +52,8 @@ def _alive(pid: int) -> bool:
 class Swarm:
     """World and agents started by hand, so a test can kill one; all stopped at the end."""
 
-    def __init__(self, tmp: Path, n: int, args: list[str], swarm: str):
+    def __init__(self, tmp: Path, n: int, args: list[str], swarm: str, start: bool = True):
+        self.n, self.args = n, args
         self.ports = free_ports(n + 1)
         self.ep = [f"tcp/127.0.0.1:{p}" for p in self.ports]
         self.swarm = swarm
@@ -75,7 +76,14 @@ class Swarm:
             stderr=subprocess.PIPE,
             text=True,
         )
-        self.agents = []
+        self.agents: list[subprocess.Popen] = []
+        if start:
+            self.start_agents()
+
+    def start_agents(self) -> None:
+        """Spawn the agents; the world ticks once they are all alive, so an observer
+        subscribed before this call sees every tick."""
+        n, args, swarm = self.n, self.args, self.swarm
         for i in range(n):
             conn = [a for e in [self.ep[0], *self.ep[1 : i + 1]] for a in ("--connect", e)]
             self.agents.append(
@@ -118,8 +126,8 @@ class Swarm:
 def swarm_factory(tmp_path):
     made = []
 
-    def make(n, args, name):
-        s = Swarm(tmp_path, n, args, name)
+    def make(n, args, name, start=True):
+        s = Swarm(tmp_path, n, args, name, start)
         made.append(s)
         return s
 
@@ -160,7 +168,7 @@ def test_swarm_over_zenoh_equals_the_simulator(tmp_path):
 
 
 def test_agent_killed_mid_run_the_rest_finish(swarm_factory):
-    sw = swarm_factory(3, ["--steps", "40", *FAST], "killtest")
+    sw = swarm_factory(3, ["--steps", "40", *FAST], "killtest", start=False)
     ticks = []
     seen = threading.Event()
 
@@ -172,6 +180,7 @@ def test_agent_killed_mid_run_the_rest_finish(swarm_factory):
 
     with _observer(sw.ep[0]) as obs:
         sub = obs.declare_subscriber(P.key(sw.swarm, "tick"), on_tick)
+        sw.start_agents()  # only now: a short run cannot end before the observer listens
         assert seen.wait(60), "the swarm never reached tick 5"
         sw.agents[1].send_signal(signal.SIGKILL)
         rc, _, err = sw.wait()
@@ -189,7 +198,9 @@ def test_agent_killed_mid_run_the_rest_finish(swarm_factory):
 def test_garbage_and_forged_packets_are_rejected(swarm_factory, tmp_path):
     scen = tmp_path / "keyed.toml"
     scen.write_text('[comms]\nkey = "swarm secret"\n')
-    sw = swarm_factory(2, ["--steps", "30", *FAST, "--scenario", str(scen)], "forgetest")
+    sw = swarm_factory(
+        2, ["--steps", "30", *FAST, "--scenario", str(scen)], "forgetest", start=False
+    )
     forged_wrong_key = Codec(16, b"not the key")
     forged_no_key = Codec(16)
     started = threading.Event()
@@ -199,6 +210,7 @@ def test_garbage_and_forged_packets_are_rejected(swarm_factory, tmp_path):
 
     with _observer(sw.ep[0]) as obs:
         sub = obs.declare_subscriber(P.key(sw.swarm, "tick"), on_tick)
+        sw.start_agents()
         assert started.wait(60)
         pubs = [obs.declare_publisher(P.key(sw.swarm, "psi", j)) for j in (0, 1, 9)]
         rng = np.random.default_rng(0)
