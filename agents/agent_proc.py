@@ -427,17 +427,16 @@ class AgentProcess:
         K = sc.scenario.n_steps
         dl = sc.timing.deadline_s
         seen = self.tick_seen.setdefault(k, set())
-        # whom this agent waits for before planning, and its round, are the core's schedule
-        # (planner.coordination); on the final tick the report waits for the agents before it
-        # in order, as in the simulator, so the batches (and re-seeding checks) are the same
-        q = order.index(self.id)
-        earlier = set(core.waits_for()) if k < K else set(order[:q])
-        rnd = core.round() if k < K else q
+        # whom this agent waits for before planning (or reporting, on the final tick), and its
+        # round, are the core's schedule (planner.coordination; the report waits for the agents
+        # before it in order, as in the simulator, so the batches are the same)
+        earlier = core.waits_for()
+        rnd = core.round()
         nxt = self._pump(t_start + (rnd + 1) * dl, lambda: earlier <= seen)
         t_ready = self._now()
         had = set(seen)  # the earlier plans in hand when planning
-        psi = core.decide() if k < K else core.report()
-        self.pub.put(core.codec.encode(psi))
+        psi, data = core.decide() if k < K else core.report()
+        self.pub.put(data)
         t_sent = self._now()
         others = set(order) - {self.id}  # the end of the tick: every peer's packet of tick k
         if nxt is None:
@@ -468,8 +467,7 @@ class AgentProcess:
             "dropped_tick": self.drops.counts.get("tick", 0),
             "dropped_seeker": self.drops.counts.get("seeker", 0),
         }
-        X = getattr(core.pf, "X", None) if k == K else None  # the IEKF has no particles
-        W = getattr(core.pf, "W", None) if k == K else None
+        X, W = (core.belief.particles() if k == K else None) or (None, None)  # None: no cloud
         rep = P.Report(
             i=self.id,
             k=k,

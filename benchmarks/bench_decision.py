@@ -22,7 +22,9 @@ import numpy as np
 
 from lmswarm.agent import AgentCore
 from lmswarm.config import Scenario
+from lmswarm.filter import ParticleFilter
 from lmswarm.packets import Psi
+from lmswarm.seeker import SeekerModel
 from lmswarm.simulator import simulate
 
 CLOCKS = {"wall": time.perf_counter, "cpu": time.process_time}
@@ -32,8 +34,11 @@ def _decision_ms(sc: Scenario, reps: int, warm_steps: int, clock=time.perf_count
     """Median wall time of the last agent's decision on the belief after ``warm_steps``."""
     res = simulate(sc.replace(scenario={"n_steps": warm_steps}), seed=1)
     last = res.states[-1]
-    ag = AgentCore(3, sc, last[3], seed=1, order=[0, 1, 2, 3])
-    ag.pf.X, ag.pf.lw = res.particles[3].copy(), np.log(res.weights[3])
+    model, rng = SeekerModel(sc.seeker, sc.quantizer, sc.prior), np.random.default_rng(1)
+    belief = ParticleFilter.from_cloud(
+        model, sc.filter, sc.prior, sc.dynamics.area, rng, res.particles[3], res.weights[3]
+    )
+    ag = AgentCore(3, sc, last[3], seed=1, order=[0, 1, 2, 3], belief=belief)
     ag.start_tick(warm_steps, None)
 
     def packets() -> dict[int, Psi]:
@@ -46,9 +51,8 @@ def _decision_ms(sc: Scenario, reps: int, warm_steps: int, clock=time.perf_count
         ag.receive(psi)
     times = []
     for _ in range(reps):
-        ag._current = packets()
         t0 = clock()
-        ag.decide()
+        ag.propose()  # decide's planning step; repeatable on one tick
         times.append(clock() - t0)
     return round(float(np.median(times)) * 1e3, 2)
 

@@ -6,9 +6,23 @@ Per tick k the driver (simulator or process) calls, in order,
    (``None`` at k = 0); it is quantized here, as every fused measurement is (eq. 20);
 2. ``receive(psi)`` - any number of peers' packets, in any order, duplicates allowed; each
    (sender, tick) is fused once, late ones too (the emitter is static);
-3. ``decide()`` - fuse what has arrived, plan, and return this tick's Psi packet (eq. 13);
-   ``report()`` instead on the final tick (measurement and state, no plan);
+3. ``decide()`` - fuse what has arrived, plan, and return this tick's Psi packet (eq. 13)
+   with its wire bytes (:class:`Outgoing`, encoded once by the core's ``codec``);
+   ``report()`` instead on the final tick K (measurement and state, no plan);
 4. ``end_tick()`` - fuse what arrived since, and fly the first planned action (eq. 2).
+
+The order is enforced (:class:`Phase`; the model is h11's connection state machine):
+
+    IDLE --start_tick(k<K)--> PLANNING --decide--> SENT --end_tick--> BETWEEN (k < K)
+    IDLE, BETWEEN --start_tick(K)--> REPORTING --report--> SENT --end_tick--> DONE
+
+Any other call raises :class:`UsageError` naming the phase and the call; ticks increase (the
+first may be any of 0..K, e.g. for an agent that joins late); ``receive`` is allowed in every
+phase (packets arrive whenever they arrive), ``waits_for``/``round`` from ``start_tick`` to
+``end_tick``, and ``propose`` (the planning step alone, repeatable) in PLANNING.
+
+Planning is the method's (:mod:`lmswarm.methods`, ``planner.method``): the core is the
+planner's :class:`lmswarm.methods.Context` (state, belief, schedule, peers' plans).
 
 Coordination (``planner.coordination``, :mod:`lmswarm.coordination`): after ``start_tick``
 the core knows its round and which peers' plans of this tick it waits for
@@ -17,35 +31,58 @@ reaches the round's deadline) before ``decide``. ``sequential`` plans given the 
 agents before this one in ``order``; ``colored`` given those of its interacting neighbours of
 earlier colours; ``jacobi`` given every interacting peer's plan predicted from its latest
 packet of an earlier tick; ``independent`` given none; ``joint`` solves the whole swarm's plan
-from every agent's known state and flies its own part.
+from every agent's known state and flies its own part. On the final tick (the report) the
+schedule is the chain of ``order``: each agent's report waits for those of the agents before
+it, so every driver fuses the same batches (the simulator delivers them in that order).
 """
 
 from __future__ import annotations
 
+import enum
 import time
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 
-from lmswarm import coordination, streams
+from lmswarm import coordination, methods, streams
 from lmswarm.codec import Codec, PacketError
 from lmswarm.config import Scenario
 from lmswarm.dynamics import rollout, step
-from lmswarm.filter import ParticleFilter
+from lmswarm.methods import Belief
 from lmswarm.metrics import HEALTH
 from lmswarm.packets import Psi
-from lmswarm.planner import (
-    best_response,
-    candidate_plans,
-    information_objective,
-    joint_optimum,
-    random_action,
-)
 from lmswarm.seeker import Measurement, SeekerModel
 
 
+class Phase(enum.Enum):
+    """Where an :class:`AgentCore` is in its tick."""
+
+    IDLE = "idle"  # built, no tick started: start_tick
+    PLANNING = "planning"  # tick k < K started: decide
+    REPORTING = "reporting"  # the final tick K started: report
+    SENT = "sent"  # this tick's packet made: end_tick
+    BETWEEN = "between"  # tick k < K ended: start_tick(k' > k)
+    DONE = "done"  # the final tick ended
+
+
+class UsageError(RuntimeError):
+    """A call the core's phase does not allow (a driver's bug, not a network event)."""
+
+
+class Outgoing(NamedTuple):
+    """This tick's packet and its wire form (``codec.encode(psi)``, made once)."""
+
+    psi: Psi
+    data: bytes
+
+
 class AgentCore:
-    """One agent: belief, state, planner. ``order`` is the swarm's coordination order of ids."""
+    """One agent: belief, state, planner. ``order`` is the swarm's coordination order of ids.
+
+    ``belief`` (default: the method's, :attr:`lmswarm.methods.Method.belief`, on the agent's
+    filter stream) starts the agent from a given belief, e.g. a benchmark's warmed-up cloud.
+    """
 
     def __init__(
         self,
@@ -56,27 +93,27 @@ class AgentCore:
         order: Sequence[int],
         run: int = 0,
         initial_states: dict[int, np.ndarray] | None = None,
+        *,
+        belief: Belief | None = None,
     ):
         self.id = int(agent_id)
         self.sc = scenario
         self.order = [int(i) for i in order]
         self.model = SeekerModel(scenario.seeker, scenario.quantizer, scenario.prior)
-        fl_rng = streams.generator(seed, run, streams.AGENT, self.id, streams.FILTER)
         self.seed, self.run = int(seed), int(run)
-        if scenario.planner.method == "iekf":  # the Gaussian baseline replaces the filter
-            from lmswarm.iekf import IEKF
-
-            self.pf = IEKF(self.model, None, scenario.prior, scenario.dynamics.area, fl_rng)
-        else:
-            self.pf = ParticleFilter(
-                self.model, scenario.filter, scenario.prior, scenario.dynamics.area, fl_rng
-            )
+        self.method = methods.get(scenario.planner.method)
+        if belief is None:
+            fl_rng = streams.generator(seed, run, streams.AGENT, self.id, streams.FILTER)
+            belief = self.method.belief.build(scenario, self.model, fl_rng)
+        self.belief: Belief = belief
+        self.phase = Phase.IDLE
+        self.K = scenario.scenario.n_steps  # the final (report) tick
         self.rng_plan = streams.generator(seed, run, streams.AGENT, self.id, streams.PLANNER)
         self.s = np.asarray(s0, dtype=float).copy()
         self.k = -1
         self.outcome: int | None = None
         self.plan: tuple[int, ...] = ()
-        self.plan_value = 0.0
+        self.plan_value = float("nan")  # the planner's value of its plan, nats (NaN: none)
         self.decision_time = 0.0  # wall time of the last planning step, s
         self.decision_cpu = 0.0  # process CPU time of the last planning step, s
         self.fuse_time = [0.0, 0.0]  # wall time fusing before planning and at the tick's end
@@ -100,9 +137,25 @@ class AgentCore:
         self.schedule = coordination.schedule("independent", self.order)  # set per tick
         self._older: dict[int, Psi] = {}  # each peer's packet before its latest
 
+    # -- phases ------------------------------------------------------------------------------
+    def _expect(self, call: str, *allowed: Phase) -> None:
+        if self.phase not in allowed:
+            raise UsageError(
+                f"AgentCore.{call} in phase {self.phase.name} (tick {self.k}); allowed in "
+                + ", ".join(p.name for p in allowed)
+            )
+
     # -- events ------------------------------------------------------------------------------
     def start_tick(self, k: int, z: Measurement | None) -> None:
-        self.k = int(k)
+        """Tick k begins at s_k with this agent's reading z_k (None: none, e.g. at k = 0)."""
+        self._expect("start_tick()", Phase.IDLE, Phase.BETWEEN)
+        k = int(k)
+        if not (self.k < k <= self.K):
+            raise UsageError(
+                f"AgentCore.start_tick({k}) after tick {self.k}: ticks increase, up to K = {self.K}"
+            )
+        self.k = k
+        self.phase = Phase.PLANNING if k < self.K else Phase.REPORTING
         self._current = {}
         self.plan = ()
         self.schedule = self._schedule()
@@ -149,46 +202,57 @@ class AgentCore:
         if psi.tick == self.k:
             self._current[psi.sender] = psi
 
-    def decide(self) -> Psi:
-        """Plan from s_k and return this tick's packet; the first action is flown at end_tick."""
+    def decide(self) -> Outgoing:
+        """Fuse, plan from s_k (the method's planner) and return this tick's packet; the first
+        action is flown at end_tick. Phase PLANNING (a tick k < K)."""
+        self._expect("decide()", Phase.PLANNING)
         t0 = time.perf_counter()
         self._fuse()
         self.fuse_time = [time.perf_counter() - t0, 0.0]
+        self.plan = self.propose()
+        self._action = self.plan[0]
+        return self._send()
+
+    def propose(self) -> tuple[int, ...]:
+        """The plan this agent would fly if it decided now, on what it has fused (phase
+        PLANNING; no fusion, no packet, no phase change: ``decide`` is fuse + propose + send).
+        Sets ``decision_time``/``decision_cpu`` and the plan's counters; benchmarks call it
+        repeatedly on one belief."""
+        self._expect("propose()", Phase.PLANNING)
         t0, c0 = time.perf_counter(), time.process_time()
-        p = self.sc.planner
-        if p.method == "random":
-            self.plan = (random_action(self.s, self.sc.dynamics, self.rng_plan),)
-        elif p.method == "coverage":
-            self.plan = self._plan_coverage()
-        else:
-            self.plan = self._plan_information()
+        plan = self.method.plan(self)
         self.decision_time = time.perf_counter() - t0
         self.decision_cpu = time.process_time() - c0
-        self._action = self.plan[0]
-        return self._packet()
+        self.plan_value = plan.value
+        self.searches += plan.searched
+        return plan.actions
 
-    def report(self) -> Psi:
-        """Final-tick packet: the last measurement and state, no plan."""
+    def report(self) -> Outgoing:
+        """Final-tick packet: the last measurement and state, no plan. Phase REPORTING."""
+        self._expect("report()", Phase.REPORTING)
         t0 = time.perf_counter()
         self._fuse()
         self.fuse_time = [time.perf_counter() - t0, 0.0]
         self.plan = ()
         self._action = None
-        return self._packet()
+        return self._send()
 
     def end_tick(self) -> None:
+        """Fuse what arrived since the packet, and fly the first planned action. Phase SENT."""
+        self._expect("end_tick()", Phase.SENT)
         t0 = time.perf_counter()
         self._fuse()
         self.fuse_time[1] = time.perf_counter() - t0
         if self._action is not None:
             self.s = step(self.s, self._action, self.sc.dynamics)
             self._action = None
+        self.phase = Phase.DONE if self.k == self.K else Phase.BETWEEN
 
     # -- coordination ------------------------------------------------------------------------
     def counters(self) -> dict[str, int]:
         """This agent's counters, by the names of :data:`lmswarm.record.PER_AGENT`, with its
         belief's contradiction counters (:data:`lmswarm.metrics.HEALTH`; zeros for the IEKF)."""
-        health = getattr(self.pf, "health", dict)()
+        health = self.belief.counters()
         return {
             "fused": self.fused,
             "missed_plans": self.missed_plans,
@@ -199,19 +263,25 @@ class AgentCore:
         }
 
     def waits_for(self) -> set[int]:
-        """Peers whose packet of this tick to have in hand before ``decide`` (after start_tick)."""
+        """Peers whose packet of this tick to have in hand before ``decide`` or, on the final
+        tick, ``report`` (the agents before this one in ``order``)."""
+        self._expect("waits_for()", Phase.PLANNING, Phase.REPORTING, Phase.SENT)
         return self.schedule.waits_for(self.id)
 
     def round(self) -> int:
-        """This agent's round in this tick: it plans by ``t_k + (round + 1) * deadline_s``."""
+        """This agent's round in this tick: it plans (or reports) by
+        ``t_k + (round + 1) * deadline_s``."""
+        self._expect("round()", Phase.PLANNING, Phase.REPORTING, Phase.SENT)
         return self.schedule.round_of(self.id)
 
     def _schedule(self) -> coordination.Schedule:
         mode = self.sc.planner.coordination
+        if self.k == self.K:  # the report: the chain of order, as the simulator delivers it
+            return coordination.schedule("sequential", self.order)
         if mode not in coordination.GEOMETRIC:
             return coordination.schedule(mode, self.order)
         known = {j for j in self.order if j == self.id or j in self._last or j in self._initial}
-        pos = {j: self._state_of(j)[:2] for j in known}
+        pos = {j: self.state_of(j)[:2] for j in known}
         sc = self.sc
         radius = coordination.interaction_radius(
             sc.seeker.range_max, sc.dynamics.v, sc.dynamics.dt, sc.planner.horizon
@@ -221,15 +291,31 @@ class AgentCore:
     # -- estimates -----------------------------------------------------------------------------
     def estimate(self) -> tuple[np.ndarray, np.ndarray]:
         """Weighted mean position ``(2,)`` and covariance ``(2, 2)`` of this agent's belief."""
-        return self.pf.mean(), self.pf.cov()
+        return self.belief.mean(), self.belief.cov()
+
+    # -- the planner's context (lmswarm.methods.Context) ---------------------------------------
+    def planning_cloud(self) -> tuple[np.ndarray, np.ndarray]:
+        """The belief for planning: its cloud ``X (N, 3)``, ``W (N,)`` if N <= plan_particles,
+        else plan_particles equally weighted draws on the planning stream."""
+        n = self.sc.planner.plan_particles
+        cloud = self.belief.particles()
+        if cloud is not None and n >= cloud[0].shape[0]:
+            return cloud
+        return self.belief.sample(n, self.rng_plan), np.full(n, 1.0 / n)
+
+    def initial_states(self) -> np.ndarray:
+        """Every agent's initial state ``(n, 4)`` (ids 0..n-1; this agent's current state for
+        an id not given)."""
+        n = max(self._initial) + 1 if self._initial else self.id + 1
+        return np.array([self._initial.get(j, self.s) for j in range(n)])
 
     # -- internals -----------------------------------------------------------------------------
-    def _packet(self) -> Psi:
+    def _send(self) -> Outgoing:
         window = (
             tuple(h for h in self._history if h[0] < self.k)[-self.window :] if self.window else ()
         )
         self.seq += 1
-        return Psi(
+        psi = Psi(
             self.id,
             self.k,
             self.outcome,
@@ -238,6 +324,8 @@ class AgentCore:
             seq=self.seq - 1,
             window=window,
         )
+        self.phase = Phase.SENT
+        return Outgoing(psi, self.codec.encode(psi))
 
     def _fuse(self) -> None:
         if not self._pending:
@@ -248,76 +336,10 @@ class AgentCore:
         poses = np.array([e[2] for e in batch])
         outcomes = np.array([e[3] for e in batch], dtype=np.int64)
         self._pending = []
-        self.pf.update(poses, outcomes)  # eq. 19 over every measurement that arrived
+        self.belief.update(poses, outcomes)  # eq. 19 over every measurement that arrived
         self.fused += outcomes.size
 
-    def _belief_for_planning(self) -> tuple[np.ndarray, np.ndarray]:
-        n = self.sc.planner.plan_particles
-        if n >= self.pf.N:
-            return self.pf.X, self.pf.W
-        return self.pf.sample(n, self.rng_plan), np.full(n, 1.0 / n)
-
-    def _plan_coverage(self) -> tuple[int, ...]:
-        """The offline coverage baseline: fly the route planned before the flight."""
-        from lmswarm.coverage import mission_routes
-
-        routes = mission_routes(self.sc, self.seed, self.run, self._all_initial())
-        T = self.sc.planner.horizon
-        rest = tuple(int(a) for a in routes[self.id, self.k : self.k + T])
-        return (rest + (0,) * T)[:T]
-
-    def _all_initial(self) -> np.ndarray:
-        n = max(self._initial) + 1 if self._initial else self.id + 1
-        return np.array([self._initial.get(j, self.s) for j in range(n)])
-
-    def _objective(self):
-        p = self.sc.planner
-        if p.method == "iekf":  # predicted log-det reduction of the IEKF covariance
-            from lmswarm.iekf import iekf_information
-
-            return lambda fixed, keys, poses: iekf_information(self.pf, fixed, poses)
-        X, W = self._belief_for_planning()
-        return information_objective(self.model, X, W, p, self.rng_plan)
-
-    def _plan_information(self) -> tuple[int, ...]:
-        p, dyn = self.sc.planner, self.sc.dynamics
-        objective = self._objective()
-        if p.coordination == "joint":
-            ids = self.order
-            cands = [candidate_plans(self._state_of(j), p.horizon, dyn) for j in ids]
-            choice = joint_optimum(objective, cands, p.joint_max_candidates)
-            mine = ids.index(self.id)
-            return tuple(int(a) for a in cands[mine][0][choice[mine]])
-        A, states = candidate_plans(self.s, p.horizon, dyn)
-        fixed = self._fixed_poses()
-        c, values = best_response(objective, fixed, A, states)
-        if p.search == "detection" and p.method == "proposed" and values.max() <= p.tie_tol:
-            # no plan reaches the belief within T steps: search over a longer horizon
-            cs = self._plan_search(A)
-            if cs is not None:
-                self.searches += 1
-                self.plan_value = float(values[cs])
-                return tuple(int(a) for a in A[cs])
-        if p.tie_tol > 0:
-            # among plans within tie_tol nats of the best (all ~0 when the belief is out of
-            # the seeker's reach), fly towards the estimate rather than straight on
-            tied = np.flatnonzero(values >= values[c] - p.tie_tol)
-            if tied.size > 1:
-                d = np.linalg.norm(states[tied, -1, :2] - self.pf.mean(), axis=-1)
-                c = int(tied[np.argmin(d)])
-        self.plan_value = float(values[c])
-        return tuple(int(a) for a in A[c])
-
-    def _plan_search(self, A: np.ndarray) -> int | None:
-        """The safe plan starting the best macro-action for a first detection (search.py)."""
-        from lmswarm.search import plan_search
-
-        p = self.sc.planner
-        X, W = self._belief_for_planning()
-        fixed = self._fixed_poses(p.search_steps, count=False)  # counted by the plan already
-        return plan_search(self.model, X, W, self.s, A, fixed, p.search_steps, self.sc.dynamics)
-
-    def _fixed_poses(self, steps: int | None = None, count: bool = True) -> np.ndarray:
+    def fixed_poses(self, steps: int | None = None, count: bool = True) -> np.ndarray:
         """Poses of the plans this agent plans given this tick (eq. 14): the schedule's
         ``conditions_on``, e.g. the agents before this one for ``sequential``.
 
@@ -329,7 +351,7 @@ class AgentCore:
         adds the plans waited for and missing to ``missed_plans``.
         """
         T = self.sc.planner.horizon if steps is None else steps
-        waits = self.waits_for()
+        waits = self.schedule.waits_for(self.id)
         poses = [np.empty((0, 3))]
         for j in self.schedule.conditions_on(self.id):
             psi = self._current.get(j) if j in waits else None
@@ -345,14 +367,14 @@ class AgentCore:
                     last = last if last is not None and last.tick < self.k else None
                 if mode == "none" or (last is None and j not in self._initial):
                     continue
-                s = self._state_of(j, last)
+                s = self.state_of(j, last)
                 lag = self.k - last.tick if last is not None else 0
                 rest = last.plan[lag:] if (last is not None and mode == "shift") else ()
                 plan = (tuple(rest) + (0,) * T)[:T]
             poses.append(rollout(s, np.array([plan]), self.sc.dynamics)[0, :, :3])
         return np.concatenate(poses)
 
-    def _state_of(self, j: int, psi: Psi | None = None) -> np.ndarray:
+    def state_of(self, j: int, psi: Psi | None = None) -> np.ndarray:
         """Agent j's state at this tick: its own, its packet's (``psi``, by default the newest
         in hand), or predicted along its plan."""
         if j == self.id:

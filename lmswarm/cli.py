@@ -17,7 +17,7 @@ import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-from lmswarm.config import ConfigError, Scenario, load_scenario  # noqa: E402
+from lmswarm.config import METHODS, ConfigError, Scenario, load_scenario  # noqa: E402
 from lmswarm.flags import add_arguments as add_scenario_flags  # noqa: E402
 from lmswarm.flags import argv as scenario_argv  # noqa: E402
 from lmswarm.flags import scenario_from_args as build_scenario  # noqa: E402
@@ -103,7 +103,8 @@ def cmd_simulate(a: argparse.Namespace) -> int:
 
 
 def cmd_montecarlo(a: argparse.Namespace) -> int:
-    from lmswarm.montecarlo import PAPER_TABLE2, run_montecarlo
+    from lmswarm.methods import paper_table2
+    from lmswarm.montecarlo import run_montecarlo
 
     sc = build_scenario(a)
     if a.runs < 1:
@@ -136,8 +137,8 @@ def cmd_montecarlo(a: argparse.Namespace) -> int:
         f"{s['rmse_mean']:12.2f}{s['rmse_sd']:10.2f}{s['crb_sqrt_mean']:11.2f}"
         f"{s['efficiency']:12.2f}"
     )
-    if p.method in PAPER_TABLE2:
-        e, es, r, rs = PAPER_TABLE2[p.method]
+    if p.method in (paper := paper_table2()):
+        e, es, r, rs = paper[p.method]
         print(f"{'paper ' + p.method:24s}{e:14.4f}{es:12.4f}{r:12.2f}{rs:10.2f}")
     comms = _fmt_comms(s)
     if comms:
@@ -435,15 +436,16 @@ def cmd_watch(a: argparse.Namespace) -> int:
 
 
 def cmd_table2(a: argparse.Namespace) -> int:
-    from lmswarm.table2 import METHOD_ORDER, format_table, run_table2
+    from lmswarm.methods import names
+    from lmswarm.table2 import format_table, run_table2
 
     sc = build_scenario(a)
     if a.runs < 1 or a.jobs < 1:
         raise ConfigError("--runs and --jobs must be >= 1")
-    methods = tuple(a.methods.split(",")) if a.methods else METHOD_ORDER
-    bad = [m for m in methods if m not in METHOD_ORDER]
+    methods = tuple(a.methods.split(",")) if a.methods else names()
+    bad = [m for m in methods if m not in names()]
     if bad:
-        raise ConfigError(f"--methods: unknown {', '.join(bad)}; valid: {', '.join(METHOD_ORDER)}")
+        raise ConfigError(f"--methods: unknown {', '.join(bad)}; valid: {', '.join(names())}")
     out = Path(a.out or "results/table2")
     print(
         f"lmswarm table2: {a.runs} runs x {len(methods)} methods, {a.jobs} jobs, seed "
@@ -541,11 +543,11 @@ def make_parser() -> argparse.ArgumentParser:
     q = ssub.add_parser("report", help="tables per factor from a study folder (report.md)")
     q.add_argument("dir", help="the study's output folder")
     q.set_defaults(func=cmd_study_report)
-    p = sub.add_parser("table2", help="all four methods on the same seeds: Table 2, Fig. 2, 3")
+    p = sub.add_parser("table2", help="every method on the same seeds: Table 2, Fig. 2, 3")
     _scenario_args(p)
     p.add_argument("--runs", type=int, default=100, help="runs per method (default 100)")
     p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes")
-    p.add_argument("--methods", help="comma-separated subset of random,coverage,iekf,proposed")
+    p.add_argument("--methods", help=f"comma-separated subset of {','.join(METHODS)}")
     p.set_defaults(func=cmd_table2)
     for name, func, helptext in (
         ("swarm", cmd_swarm, "the world and N agent processes over Zenoh on loopback"),

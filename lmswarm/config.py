@@ -19,6 +19,7 @@ from typing import Any
 
 # one validation helper for every configuration; ConfigError and read_toml are also this
 # module's public names (the CLI catches ConfigError from any of them)
+from lmswarm.methods import METHODS  # the planning methods' registry (live, read-only)
 from netem import validation
 from netem.validation import ConfigError, check, read_toml
 
@@ -155,7 +156,6 @@ class FilterConfig:
         )
 
 
-METHODS = ("proposed", "random", "iekf", "coverage")
 COORDINATION = ("sequential", "independent", "joint", "jacobi", "colored")  # lmswarm.coordination
 SEARCHES = ("detection", "none")  # planner.search: when no plan carries information
 ESTIMATORS = ("rb", "exact")

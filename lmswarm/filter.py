@@ -146,6 +146,34 @@ class ParticleFilter:
 
         return self.X[systematic(self.W, self.rng if rng is None else rng, M)]
 
+    # -- the Belief protocol (lmswarm.methods.Belief) ------------------------------------------
+    @classmethod
+    def from_cloud(
+        cls,
+        model: SeekerModel,
+        cfg: FilterConfig,
+        prior: PriorConfig,
+        area: float,
+        rng: np.random.Generator,
+        X: np.ndarray,
+        W: np.ndarray,
+    ) -> ParticleFilter:
+        """A filter holding the cloud ``X : (N, 3)`` with weights ``W : (N,)`` and no
+        measurement history (e.g. a saved run's final belief, to plan on)."""
+        X = np.asarray(X, dtype=float).reshape(-1, 3)
+        pf = cls(model, cfg, prior, area, rng, N=X.shape[0])
+        with np.errstate(divide="ignore"):
+            pf.X, pf.lw = X.copy(), np.log(np.asarray(W, dtype=float).reshape(-1))
+        return pf
+
+    def particles(self) -> tuple[np.ndarray, np.ndarray]:
+        """The cloud ``X : (N, 3)`` and normalized weights ``W : (N,)``."""
+        return self.X, self.W
+
+    def counters(self) -> dict[str, int | float]:
+        """:meth:`health`, resamplings and the MH moves' running acceptance."""
+        return {**self.health(), "resamples": self.n_resample, "mh_acceptance": self.accepted}
+
     # -- update ------------------------------------------------------------------------------
     def health(self) -> dict[str, int]:
         """The contradiction counters: floored measurements, re-seeds, unresolved re-seeds."""

@@ -4,8 +4,8 @@ The paper replaces its particle filter by "the iteration extended Kalman filteri
 a first-order linearization of the seeker model (eqs. 4-6) with the non-Gaussian bearing noise
 of eq. 7 replaced by a wider Gaussian, w ~ N(0, pi^2/4), in the filter and in the planner
 (`READING.md`, "Baselines"); the simulated noise stays the mixture. This module is that filter,
-a drop-in for :class:`lmswarm.filter.ParticleFilter` (same constructor arguments, ``update``,
-``mean``, ``cov``, ``entropy``), and its planning objective :func:`iekf_information`.
+a drop-in for :class:`lmswarm.filter.ParticleFilter` (same constructor arguments; the
+:class:`lmswarm.methods.Belief` protocol), and its planning objective :func:`iekf_information`.
 
 State and prior
     The emitter ``r = [x_T, y_T, alpha]`` is carried as ``u = [x_T, y_T, log alpha]`` (better
@@ -258,6 +258,23 @@ class IEKF:
         U = self._clip(U)
         U[:, 2] = np.exp(U[:, 2])
         return U
+
+    def particles(self) -> None:
+        """No particle cloud (:class:`lmswarm.methods.Belief`)."""
+        return None
+
+    def counters(self) -> dict[str, int]:
+        """Measurements seen, detections fused, non-detections skipped, updates made,
+        rejected and unconverged, and Gauss-Newton iterations."""
+        return {
+            "measurements": self.n_measurements,
+            "detections": self.n_detections,
+            "skipped": self.n_skipped,
+            "updates": self.n_updates,
+            "rejected_updates": self.n_rejected,
+            "unconverged": self.n_unconverged,
+            "iterations": self.n_iter,
+        }
 
     # -- model -------------------------------------------------------------------------------
     def _clip(self, u: np.ndarray) -> np.ndarray:

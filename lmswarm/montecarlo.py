@@ -20,17 +20,10 @@ from typing import Any
 
 import numpy as np
 
+from lmswarm import methods
 from lmswarm.config import ConfigError, Scenario
 from lmswarm.simulator import simulate
 from lmswarm.tasks import Progress, run_tasks, write_json
-
-#: Table 2 of the paper (100 runs, end of simulation): entropy mean, sd; RMSE mean, sd
-PAPER_TABLE2 = {
-    "random": (14.7725, 0.1237, 557.5756, 56.7275),
-    "coverage": (13.4732, 1.0593, 292.5080, 181.2276),
-    "iekf": (14.7810, 0.1383, 555.8947, 54.0263),
-    "proposed": (12.4540, 0.4812, 145.4161, 73.3486),
-}
 
 CURVES = ("rmse", "entropy_mean", "crb")
 CODE = "CODE"  # in OUT/runs: the code digest of the lmswarm that made the runs
@@ -229,11 +222,8 @@ def write_outputs(
         from lmswarm.plots import fig3
 
         method = scenario.planner.method
-        paper = (
-            {method: (PAPER_TABLE2[method][0], PAPER_TABLE2[method][2])}
-            if method in PAPER_TABLE2
-            else None
-        )
+        row = methods.get(method).paper  # the paper's Table 2 row, if it has one
+        paper = {method: (row[0], row[2])} if row is not None else None
         fig3(
             {
                 method: {

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from lmswarm import methods
 from lmswarm.config import Scenario
 from lmswarm.metrics import (
     HEALTH,
@@ -208,9 +209,9 @@ class Recorder:
 
     @classmethod
     def of(cls, sc: Scenario, n: int, timeline: bool = False) -> Recorder:
-        """The recorder of a run of ``sc`` with ``n`` agents (a Gaussian belief, the IEKF's,
-        keeps no particle cloud: N = 1)."""
-        N = 1 if sc.planner.method == "iekf" else sc.filter.particles
+        """The recorder of a run of ``sc`` with ``n`` agents; N is the method's belief size
+        (:class:`lmswarm.methods.Filter`; 1 for a Gaussian belief, which keeps no cloud)."""
+        N = methods.get(sc.planner.method).belief.size(sc)
         return cls(n, sc.scenario.n_steps, sc.planner.horizon, N, timeline)
 
     def measured(self, k: int, i: int, state: Sequence[float], outcome: int | None) -> None:

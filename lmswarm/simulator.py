@@ -100,7 +100,7 @@ def simulate(
                 arr = [first.get((j, i), np.inf) for j in ag.waits_for()]
                 t_plan = min(t0 + (ag.round() + 1) * tm.deadline_s, max([t0, *arr]))
                 deliver(i, t_plan)
-                psi = ag.decide()
+                psi, data = ag.decide()
                 rec.planned(k, i, psi.plan, ag.decision_time)
                 c = {"measured": ag.decision_time, "cpu": ag.decision_cpu}.get(
                     tm.compute, tm.compute_s
@@ -109,10 +109,9 @@ def simulate(
                 t_last = max(t_last, t_send)
             else:
                 deliver(i, t0)
-                psi = ag.report()
+                psi, data = ag.report()
                 t_send = t0
             others = [j for j in order if j != i]
-            data = ag.codec.encode(psi)
             bytes_sent += len(data)
             for d in net.send(t_send, i, data, others, positions):
                 heapq.heappush(inbox[d.receiver], (d.t_arrival, next(counter), i, k, d.data))
@@ -126,9 +125,9 @@ def simulate(
             tick_latency[k] = t_last - t0
             rounds[k] = agents[0].schedule.n_rounds
             if score_plans:  # I(R; every plan of tick k) on agent 0's belief after the tick
-                pf = agents[0].pf
+                X, W = agents[0].belief.particles()
                 plan_information[k] = swarm_information(
-                    world.model, pf.X, pf.W, rec.states[k], rec.plans[k], sc.dynamics, score_rng
+                    world.model, X, W, rec.states[k], rec.plans[k], sc.dynamics, score_rng
                 )
         if progress is not None:
             progress(k, K)
@@ -142,8 +141,9 @@ def simulate(
             world.model, rec.states[1:, :, :3], rec.outcomes[1:], rec.est[-1], world.r, *args
         )
     for i, a in enumerate(agents):
-        rec.belief(i, getattr(a.pf, "X", None), getattr(a.pf, "W", None))  # the IEKF has none
+        rec.belief(i, *(a.belief.particles() or (None, None)))  # None: no cloud (the IEKF)
         rec.counted(i, a.counters())
+    beliefs = [a.belief.counters() for a in agents]
     return rec.result(
         world,
         seed,
@@ -151,8 +151,8 @@ def simulate(
         sc,
         time.perf_counter() - t_start,
         {
-            "resamples": int(sum(getattr(a.pf, "n_resample", 0) for a in agents)),
-            "mh_acceptance": float(np.mean([getattr(a.pf, "accepted", 0.0) for a in agents])),
+            "resamples": int(sum(b.get("resamples", 0) for b in beliefs)),
+            "mh_acceptance": float(np.mean([b.get("mh_acceptance", 0.0) for b in beliefs])),
             "links": net.totals(),
             "bytes_sent": bytes_sent,
             **ref,

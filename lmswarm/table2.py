@@ -1,5 +1,6 @@
-"""The paper's comparison in one command: all four methods on the same seeds (Table 2,
-Figures 2 and 3).
+"""The paper's comparison in one command: every planning method on the same seeds (Table 2,
+Figures 2 and 3). The methods, their order, row labels and the paper's rows are the registry's
+(:mod:`lmswarm.methods`).
 
 Each method's runs go to ``OUT/<method>/`` through :func:`lmswarm.montecarlo.run_montecarlo`,
 so the whole comparison is resumable run by run, and run r of every method uses the same
@@ -14,16 +15,9 @@ from typing import Any
 
 import numpy as np
 
+from lmswarm import methods
 from lmswarm.config import Scenario
-from lmswarm.montecarlo import PAPER_TABLE2, run_montecarlo
-
-METHOD_ORDER = ("random", "coverage", "iekf", "proposed")
-LABELS = {
-    "random": "random",
-    "coverage": "coverage of field offline",
-    "iekf": "Gaussian-noise IEKF",
-    "proposed": "proposed",
-}
+from lmswarm.montecarlo import run_montecarlo
 
 
 def run_table2(
@@ -32,15 +26,16 @@ def run_table2(
     seed: int,
     jobs: int,
     out: Path,
-    methods: tuple[str, ...] = METHOD_ORDER,
+    names: tuple[str, ...] | None = None,
     quiet: bool = False,
 ) -> dict[str, dict[str, Any]]:
-    """Run (or resume) every method; returns each method's Monte Carlo summary."""
+    """Run (or resume) each method of ``names`` (default: every registered one); returns each
+    method's Monte Carlo summary."""
     out.mkdir(parents=True, exist_ok=True)
     summaries = {}
-    for m in methods:
+    for m in methods.names() if names is None else names:
         if not quiet:
-            print(f"-- {LABELS[m]}", flush=True)
+            print(f"-- {methods.get(m).label}", flush=True)
         sc = scenario.replace(planner={"method": m})
         summaries[m] = run_montecarlo(sc, runs, seed, jobs, out / m, quiet=quiet)
     write_table(summaries, out / "table2.csv")
@@ -54,16 +49,15 @@ def format_table(summaries: dict[str, dict[str, Any]]) -> str:
         f"{'sqrt(CRB)':>11s}{'RMSE/CRB':>10s}{'decision ms':>13s}"
     )
     lines = [head]
+    label = methods.labels(list(summaries))
     for m, s in summaries.items():
         lines.append(
-            f"{'lmswarm ' + LABELS[m]:30s}{s['entropy_mean']:13.4f}{s['entropy_sd']:8.4f}"
+            f"{'lmswarm ' + label[m]:30s}{s['entropy_mean']:13.4f}{s['entropy_sd']:8.4f}"
             f"{s['rmse_mean']:11.2f}{s['rmse_sd']:9.2f}{s['crb_sqrt_mean']:11.2f}"
             f"{s['efficiency']:10.2f}{s['decision_ms_median']:13.2f}"
         )
-    for m in summaries:
-        if m in PAPER_TABLE2:
-            e, es, r, rs = PAPER_TABLE2[m]
-            lines.append(f"{'paper ' + LABELS[m]:30s}{e:13.4f}{es:8.4f}{r:11.2f}{rs:9.2f}")
+    for m, (e, es, r, rs) in _paper(summaries).items():
+        lines.append(f"{'paper ' + label[m]:30s}{e:13.4f}{es:8.4f}{r:11.2f}{rs:9.2f}")
     return "\n".join(lines)
 
 
@@ -84,22 +78,26 @@ def write_table(summaries: dict[str, dict[str, Any]], path: Path) -> None:
         w.writerow(["source", "method", *keys])
         for m, s in summaries.items():
             w.writerow(["lmswarm", m, *[s.get(k) for k in keys]])
-        for m in summaries:
-            if m in PAPER_TABLE2:
-                e, es, r, rs = PAPER_TABLE2[m]
-                w.writerow(["paper", m, 100, e, es, r, rs, "", "", "", ""])
+        for m, (e, es, r, rs) in _paper(summaries).items():
+            w.writerow(["paper", m, 100, e, es, r, rs, "", "", "", ""])
+
+
+def _paper(summaries: dict[str, Any]) -> dict[str, tuple[float, float, float, float]]:
+    """The paper's Table 2 rows (100 runs) of the methods of ``summaries`` that have one."""
+    rows = methods.paper_table2()
+    return {m: rows[m] for m in summaries if m in rows}
 
 
 def _figures(area: float, summaries: dict[str, dict[str, Any]], out: Path) -> None:
     """fig3.png: entropy and RMSE against step for every method; fig2.png: run 0 of each."""
     from lmswarm.plots import RunMap, fig2_panels, fig3
 
-    curves, paper = {}, {}
+    curves = {}
+    label = methods.labels(list(summaries))
     for m in summaries:
         with np.load(out / m / "curves.npz") as z:
-            curves[LABELS[m]] = {"entropy": z["entropy_mean"], "rmse": z["rmse"], "crb": z["crb"]}
-        if m in PAPER_TABLE2:
-            paper[LABELS[m]] = (PAPER_TABLE2[m][0], PAPER_TABLE2[m][2])
+            curves[label[m]] = {"entropy": z["entropy_mean"], "rmse": z["rmse"], "crb": z["crb"]}
+    paper = {label[m]: (row[0], row[2]) for m, row in _paper(summaries).items()}
     fig3(curves, out / "fig3.png", paper_rows=paper)
-    maps = {LABELS[m]: RunMap.load(out / m / "runs" / "run_0000.npz", area, m) for m in summaries}
+    maps = {label[m]: RunMap.load(out / m / "runs" / "run_0000.npz", area, m) for m in summaries}
     fig2_panels(maps, out / "fig2.png")

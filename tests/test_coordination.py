@@ -154,9 +154,9 @@ def test_jacobi_predicts_from_the_packet_of_an_earlier_tick():
     ag.decide()
     ag.end_tick()
     ag.start_tick(1, None)
-    before = ag._fixed_poses()
+    before = ag.fixed_poses()
     ag.receive(Psi(1, 1, None, (999.0, 0.0, 0.0, 199.0), (0, 0)))  # early, this tick's
-    np.testing.assert_array_equal(ag._fixed_poses(), before)
+    np.testing.assert_array_equal(ag.fixed_poses(), before)
     assert ag.missed_plans == 0  # predictions are jacobi's design, not misses
 
 

@@ -32,8 +32,7 @@ def lockstep(sc: Scenario, seed: int) -> np.ndarray:
         for i in order:
             for b in sent:
                 agents[i].receive_bytes(b)
-            psi = agents[i].decide() if k < K else agents[i].report()
-            sent.append(agents[i].codec.encode(psi))
+            sent.append((agents[i].decide() if k < K else agents[i].report()).data)
         for i in order:
             for b in sent[i + 1 :]:
                 agents[i].receive_bytes(b)
@@ -91,10 +90,12 @@ def test_replayed_late_and_reordered_packets():
     ag.receive_bytes(pk[2])
     ag.receive_bytes(pk[0])  # late and out of order: still fused
     ag.receive_bytes(pk[2])  # replayed: not fused twice
+    ag.decide()
     ag.end_tick()
     assert ag.fused == 2 and ag.duplicates == 1
-    ag.receive_bytes(pk[1])
-    ag.end_tick()
+    ag.receive_bytes(pk[1])  # between ticks: fused on the next
+    ag.start_tick(4, None)
+    ag.decide()
     assert ag.fused == 3
 
 
@@ -105,10 +106,12 @@ def test_forged_packets_are_rejected_with_a_key():
     ag.receive_bytes(Codec(ag.model.L, b"wrong secret").encode(psi))
     ag.receive_bytes(Codec(ag.model.L).encode(psi))  # no key at all
     ag.receive_bytes(b"\x93\x01\x02\x03")
+    ag.decide()
     ag.end_tick()
     assert ag.rejected == 3 and ag.fused == 0
     ag.receive_bytes(ag.codec.encode(psi))
-    ag.end_tick()
+    ag.start_tick(2, None)
+    ag.decide()
     assert ag.fused == 1
 
 
@@ -118,5 +121,6 @@ def test_window_entries_fuse_missed_measurements_once():
     win = ((3, 10, (1.0, 2.0, 0.0)), (4, 11, (2.0, 2.0, 0.0)))
     ag.receive_bytes(ag.codec.encode(Psi(0, 5, 12, (3.0, 2.0, 0.0, 190.0), (0,), window=win)))
     ag.receive_bytes(ag.codec.encode(Psi(0, 4, 11, (2.0, 2.0, 0.0, 191.0), (0,))))  # late
+    ag.decide()
     ag.end_tick()
     assert ag.fused == 3 and ag.recovered == 2

@@ -77,6 +77,7 @@ def test_duplicate_packets_are_fused_once():
     psi = Psi(0, 1, 256 - 17, (10.0, 0.0, 0.0, 199.0), (0, 0, 0))
     ag.receive(psi)
     ag.receive(psi)
+    ag.decide()
     ag.end_tick()
     assert ag.fused == 1 and ag.duplicates == 1
 

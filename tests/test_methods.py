@@ -1,0 +1,98 @@
+"""The method registry and the Belief protocol: a new method is one register() call."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from lmswarm import config, methods
+from lmswarm.config import ConfigError, Scenario
+from lmswarm.filter import ParticleFilter
+from lmswarm.iekf import IEKF
+from lmswarm.methods import GAUSSIAN, PARTICLES, Belief, Method, Plan
+from lmswarm.record import Recorder
+from lmswarm.seeker import SeekerModel
+from lmswarm.simulator import simulate
+
+SMALL = Scenario().replace(
+    filter={"particles": 100}, planner={"plan_particles": 50}, scenario={"n_steps": 8}
+)
+
+
+def _straight(c) -> Plan:
+    """The toy method: always straight on (action 0) for the whole horizon."""
+    return Plan((0,) * c.sc.planner.horizon)
+
+
+@pytest.fixture
+def straight():
+    m = methods.register(Method("straight", "straight on", _straight, PARTICLES))
+    yield m
+    methods.unregister("straight")
+
+
+def test_a_registered_toy_method_flies_in_the_simulator(straight):
+    assert "straight" in config.METHODS and config.METHODS[-1] == "straight"
+    sc = SMALL.replace(planner={"method": "straight"})
+    r = simulate(sc, 3)
+    assert (r.plans == 0).all()
+    # straight flight (eq. 2 with zero yaw rate): constant heading, x_k = x_0 + k v dt e(phi)
+    dyn, s = sc.dynamics, r.states
+    np.testing.assert_array_equal(s[:, :, 2], np.broadcast_to(s[0, :, 2], s[:, :, 2].shape))
+    k = np.arange(s.shape[0])[:, None]
+    dx = dyn.v * dyn.dt * np.stack([np.cos(s[0, :, 2]), np.sin(s[0, :, 2])], axis=-1)
+    np.testing.assert_allclose(s[:, :, :2], s[0, :, :2] + k[..., None] * dx, atol=1e-9)
+    assert np.isfinite(r.est[-1]).all() and np.isfinite(r.particles).all()
+    assert simulate(sc, 3).est.tobytes() == r.est.tobytes()  # seeded like any method
+
+
+def test_unregistered_method_is_a_config_error(straight):
+    methods.unregister("straight")
+    with pytest.raises(ConfigError, match=r"planner\.method must be one of .*'straight'"):
+        SMALL.replace(planner={"method": "straight"})
+    methods.register(straight)  # for the fixture's teardown
+
+
+def test_a_method_names_its_belief_and_the_recorder_sizes_it():
+    assert Recorder.of(SMALL, 2).particles.shape == (2, 100, 3)
+    gauss = methods.register(Method("gauss-straight", "straight, Gaussian", _straight, GAUSSIAN))
+    try:
+        sc = SMALL.replace(planner={"method": gauss.name})
+        assert Recorder.of(sc, 2).particles.shape == (2, 1, 3)
+        r = simulate(sc, 1)
+        assert np.isnan(r.particles).all() and np.isfinite(r.est[-1]).all()
+    finally:
+        methods.unregister(gauss.name)
+
+
+def test_builtin_registry_is_table2():
+    assert methods.names() == ("random", "coverage", "iekf", "proposed") == tuple(config.METHODS)
+    assert methods.labels()["iekf"] == "Gaussian-noise IEKF"
+    paper = methods.paper_table2()
+    assert set(paper) == set(methods.names()) and paper["proposed"][2] == 145.4161
+    assert [m.name for m in methods.REGISTRY.values() if m.search] == ["proposed"]
+    assert methods.get("iekf").belief is GAUSSIAN
+    with pytest.raises(ValueError, match="already registered"):
+        methods.register(methods.get("random"))
+
+
+def test_both_filters_are_beliefs():
+    sc = SMALL
+    model = SeekerModel(sc.seeker, sc.quantizer, sc.prior)
+    pf = ParticleFilter(model, sc.filter, sc.prior, sc.dynamics.area, np.random.default_rng(0))
+    ek = IEKF(model, None, sc.prior, sc.dynamics.area, np.random.default_rng(0))
+    assert isinstance(pf, Belief) and isinstance(ek, Belief)
+    X, W = pf.particles()
+    assert X.shape == (100, 3) and W.sum() == pytest.approx(1.0, abs=1e-12)
+    assert ek.particles() is None
+    assert {"floored", "recoveries", "unresolved", "resamples"} <= set(pf.counters())
+    assert ek.counters()["measurements"] == 0
+    # a filter from a given cloud keeps it (the decision benchmark's belief)
+    rng = np.random.default_rng(1)
+    Y = np.c_[rng.uniform(-50, 50, (20, 2)), rng.uniform(5, 50, 20)]
+    V = rng.random(20)
+    V /= V.sum()
+    pf2 = ParticleFilter.from_cloud(model, sc.filter, sc.prior, 1000.0, rng, Y, V)
+    np.testing.assert_array_equal(pf2.particles()[0], Y)
+    np.testing.assert_allclose(pf2.particles()[1], V, rtol=1e-12)
+    np.testing.assert_allclose(pf2.mean(), V @ Y[:, :2], rtol=1e-12)
