@@ -94,7 +94,7 @@ def simulate(
         # agent owns its processor (it sends after its own planning time from its own t_plan)
         turn = sorted(order, key=lambda i: (agents[i].round(), order.index(i)))
         t_last = t0
-        for i in turn if k < K else order:
+        for i in turn:  # on the report tick (k = K) the core schedules the chain of order
             ag = agents[i]
             if k < K:
                 arr = [first.get((j, i), np.inf) for j in ag.waits_for()]

@@ -6,10 +6,13 @@ import numpy as np
 import pytest
 
 from lmswarm import config, methods
+from lmswarm.agent import AgentCore
+from lmswarm.cli import main
 from lmswarm.config import ConfigError, Scenario
+from lmswarm.dynamics import rollout
 from lmswarm.filter import ParticleFilter
 from lmswarm.iekf import IEKF
-from lmswarm.methods import GAUSSIAN, PARTICLES, Belief, Method, Plan
+from lmswarm.methods import GAUSSIAN, PARTICLES, Belief, Context, Method, Plan
 from lmswarm.record import Recorder
 from lmswarm.seeker import SeekerModel
 from lmswarm.simulator import simulate
@@ -96,3 +99,27 @@ def test_both_filters_are_beliefs():
     np.testing.assert_array_equal(pf2.particles()[0], Y)
     np.testing.assert_allclose(pf2.particles()[1], V, rtol=1e-12)
     np.testing.assert_allclose(pf2.mean(), V @ Y[:, :2], rtol=1e-12)
+
+
+def test_table2_takes_a_registered_method_with_its_label(straight, tmp_path, capsys):
+    out = tmp_path / "t2"
+    fast = ["--particles", "60", "--steps", "3", "--quiet", "--runs", "1", "--jobs", "1"]
+    assert main(["table2", *fast, "--methods", "straight,random", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "lmswarm straight on" in text and "paper random" in text
+    assert "paper straight" not in text  # no reference row: none in the registry
+
+
+def test_the_agent_core_is_the_planners_context():
+
+    s0 = {0: np.array([0.0, 0.0, 0.0, 200.0]), 1: np.array([80.0, 0.0, 0.0, 200.0])}
+    ag = AgentCore(1, SMALL, s0[1], 0, [0, 1], 0, s0)
+    ag.start_tick(0, None)
+    assert set(Context.__annotations__) <= set(vars(ag))
+    X, W = ag.planning_cloud()
+    assert X.shape == (50, 3) and W.sum() == pytest.approx(1.0)  # plan_particles of 100
+    T = SMALL.planner.horizon
+    straight = rollout(s0[0], np.zeros((1, T), dtype=int), SMALL.dynamics)[0, :, :3]
+    np.testing.assert_array_equal(ag.fixed_poses(count=False), straight)  # agent 0, predicted
+    np.testing.assert_array_equal(ag.state_of(0), s0[0])
+    np.testing.assert_array_equal(ag.initial_states(), np.stack([s0[0], s0[1]]))
