@@ -6,10 +6,10 @@ A :class:`Method` says everything the rest of the code asks about a method: its 
 agent core's :class:`Context`), and whether it searches for a first detection when none of
 its plans carries information (``planner.search``). ``config.METHODS``, the Table 2 command,
 the run recorder and the agent core read :data:`REGISTRY`; a new method is one
-:func:`register` call (here for a built-in one, or in the caller's module for in-process use:
-the swarm's processes import only this module). This module imports nothing of lmswarm at
-import time (:mod:`lmswarm.config` validates ``planner.method`` against it): the planners
-import what they use when they run.
+:func:`register` call: here for a built-in one, or in the caller's own module for in-process
+runs (worker and swarm processes see only the methods registered here). This module imports
+nothing of lmswarm at import time (:mod:`lmswarm.config` validates ``planner.method`` against
+it): the planners import what they use when they run.
 
 Built in, in Table 2's order (section 5.2):
 
@@ -122,7 +122,7 @@ class Method:
     label: str  # its row in Table 2
     plan: Callable[[Context], Plan]
     belief: Filter
-    paper: tuple[float, float, float, float] | None = None  # Table 2: entropy mean, sd; RMSE
+    paper: tuple[float, float, float, float] | None = None  # Table 2: entropy, RMSE (mean, sd)
     search: bool = False  # plans carrying no information hand over to the detection search
 
 
