@@ -79,12 +79,13 @@ def _print_run(s: dict) -> None:
 
 
 def cmd_simulate(a: argparse.Namespace) -> int:
+    from lmswarm import methods
     from lmswarm.simulator import simulate
     from lmswarm.tasks import Progress
 
     sc = build_scenario(a)
     p = sc.planner
-    label = p.method + (f"/{p.coordination}" if p.method == "proposed" else "")
+    label = p.method + (f"/{p.coordination}" if methods.get(p.method).coordinated else "")
     n = sc.scenario.agents
     print(
         f"lmswarm simulate: {n} agents, {sc.scenario.n_steps} steps, {label}, "
@@ -608,6 +609,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("\nlmswarm: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # the reader went away (`lmswarm ... | head`): stop quietly
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
 
 
 if __name__ == "__main__":

@@ -87,7 +87,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lmswarm.config import ConfigError, DynamicsConfig, SeekerConfig
+from lmswarm.config import DynamicsConfig, SeekerConfig, check
 from lmswarm.dynamics import inside, step, turn_circle_fits
 
 #: the paper's offset of the route end from the estimated emitter position (section 5.2.2)
@@ -99,11 +99,6 @@ _LOW = np.array([(1 << k) - 1 for k in range(65)], dtype=np.uint64)
 _SPAN = (_LOW[None, :] & ~_LOW[:, None]).ravel()
 _POP8 = np.array([bin(i).count("1") for i in range(256)], dtype=np.int64)
 _CHUNK = 1 << 16  # elements of the (poses x rows) arrays built at once
-
-
-def _check(cond: bool, msg: str) -> None:
-    if not cond:
-        raise ConfigError(msg)
 
 
 def _is_int(x: object) -> bool:
@@ -125,27 +120,27 @@ class GAConfig:
     repair: bool = True  # repair unsafe actions while decoding (else only the penalty)
 
     def __post_init__(self) -> None:
-        _check(_is_int(self.popsize) and self.popsize >= 2, "coverage.popsize must be >= 2")
-        _check(0.0 <= self.pc <= 1.0, "coverage.pc must be in [0, 1]")
-        _check(0.0 <= self.pm <= 1.0, "coverage.pm must be in [0, 1]")
-        _check(
+        check(_is_int(self.popsize) and self.popsize >= 2, "coverage.popsize must be >= 2")
+        check(0.0 <= self.pc <= 1.0, "coverage.pc must be in [0, 1]")
+        check(0.0 <= self.pm <= 1.0, "coverage.pm must be in [0, 1]")
+        check(
             _is_int(self.generations) and self.generations >= 0,
             "coverage.generations must be an integer >= 0",
         )
-        _check(math.isfinite(self.cell) and self.cell > 0, "coverage.cell must be > 0")
-        _check(
+        check(math.isfinite(self.cell) and self.cell > 0, "coverage.cell must be > 0")
+        check(
             math.isfinite(self.end_weight) and self.end_weight >= 0,
             "coverage.end_weight must be >= 0",
         )
-        _check(
+        check(
             _is_int(self.tournament) and 1 <= self.tournament <= self.popsize,
             "coverage.tournament must be an integer in [1, popsize]",
         )
-        _check(
+        check(
             _is_int(self.elite) and 0 <= self.elite < self.popsize,
             "coverage.elite must be an integer in [0, popsize)",
         )
-        _check(isinstance(self.repair, bool), "coverage.repair must be true or false")
+        check(isinstance(self.repair, bool), "coverage.repair must be true or false")
 
 
 # -- the grid and the footprint ------------------------------------------------------------------

@@ -124,6 +124,7 @@ class Method:
     belief: Filter
     paper: tuple[float, float, float, float] | None = None  # Table 2: entropy, RMSE (mean, sd)
     search: bool = False  # plans carrying no information hand over to the detection search
+    coordinated: bool = False  # plans are conditioned on the peers' (planner.coordination)
 
 
 REGISTRY: dict[str, Method] = {}
@@ -293,6 +294,7 @@ register(
         receding_horizon(iekf_gain),
         GAUSSIAN,
         (14.7810, 0.1383, 555.8947, 54.0263),
+        coordinated=True,
     )
 )
 register(
@@ -303,6 +305,7 @@ register(
         PARTICLES,
         (12.4540, 0.4812, 145.4161, 73.3486),
         search=True,
+        coordinated=True,
     )
 )
 

@@ -98,6 +98,22 @@ def test_console_script_bad_option_has_no_traceback():
     assert "Traceback" not in r.stderr and "invalid choice" in r.stderr
 
 
+def test_reader_closing_the_pipe_is_no_traceback():
+    """`lmswarm simulate | head -1`: the reader leaves after the first line."""
+    p = subprocess.Popen(
+        [sys.executable, "-m", "lmswarm.cli", "simulate", "--steps", "2", "--particles", "20"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    assert p.stdout.readline().startswith("lmswarm simulate:")
+    p.stdout.close()  # like head(1) exiting
+    with p.stderr:
+        err = p.stderr.read()
+    assert p.wait(timeout=60) == 141
+    assert "Traceback" not in err
+
+
 def test_study_run_and_report(tmp_path, capsys):
     study = tmp_path / "s.toml"
     study.write_text(
