@@ -36,9 +36,10 @@ class Wiring:
         return [self.world, *self.agents[:i]]
 
 
-def loopback(n: int) -> Wiring:
+def loopback(n: int, scheme: str = "tcp") -> Wiring:
+    """Endpoints on 127.0.0.1 (``scheme`` ``tls`` for the hardened profile)."""
     ports = free_ports(n + 1)
-    eps = [f"tcp/127.0.0.1:{p}" for p in ports]
+    eps = [f"{scheme}/127.0.0.1:{p}" for p in ports]
     return Wiring(eps[0], tuple(eps[1:]))
 
 

@@ -10,15 +10,18 @@ on if it was an agent (the world drops it) and the launcher exits non-zero at th
 
 from __future__ import annotations
 
+import atexit
 import ctypes
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
-from agents import keys
+from agents import certs, keys
 from agents.commands import agent_cmd, free_ports, loopback, world_cmd
 
 __all__ = ["Children", "free_ports", "run_swarm"]
@@ -81,6 +84,14 @@ class Children:
                 p.wait()
 
 
+def hardened_dir(n_agents: int) -> Path:
+    """A private folder (mode 700, removed at exit) with a fresh CA's certificates for the
+    world, ``n_agents`` agents and the observer; the CA's key is gone once they are signed."""
+    folder = Path(tempfile.mkdtemp(prefix="lmswarm-tls-"))
+    atexit.register(shutil.rmtree, folder, True)
+    return certs.generate(folder, certs.roles(n_agents))
+
+
 def run_swarm(
     passthrough: list[str],
     n_agents: int,
@@ -94,10 +105,18 @@ def run_swarm(
     key: bytes | None = None,
     tick_timeout: float | None = None,
     hardened: bool = False,
+    tls_dir: str | None = None,
 ) -> int:
     """Spawn and supervise the world and agents; returns the exit code. ``key`` None runs
-    unauthenticated (the children get ``--insecure``)."""
-    wiring = loopback(n_agents)
+    unauthenticated (the children get ``--insecure``). ``hardened`` wires them over TLS with
+    the certificates in ``tls_dir``, or fresh ones of a per-run CA (:func:`hardened_dir`)."""
+    wiring = loopback(n_agents, "tls" if hardened else "tcp")
+    if hardened and tls_dir is None:
+        try:
+            tls_dir = str(hardened_dir(n_agents))
+        except certs.CertError as e:
+            print(f"lmswarm swarm: {e}", file=sys.stderr)
+            return 2
     if not quiet:
         print(
             f"lmswarm swarm: world at {wiring.world} (lmswarm watch --swarm {swarm} "
@@ -128,12 +147,21 @@ def run_swarm(
                 quiet=quiet,
                 insecure=insecure,
                 hardened=hardened,
+                tls_dir=tls_dir if hardened else None,
             ),
         )
         for i in range(n_agents):
             kids.spawn(
                 f"agent {i}",
-                agent_cmd(wiring, i, swarm, passthrough, insecure=insecure, hardened=hardened),
+                agent_cmd(
+                    wiring,
+                    i,
+                    swarm,
+                    passthrough,
+                    insecure=insecure,
+                    hardened=hardened,
+                    tls_dir=tls_dir if hardened else None,
+                ),
             )
         reported: set[str] = set()
         while True:

@@ -1,19 +1,15 @@
 """Zenoh configuration for swarm processes: peer mode, explicit endpoints, no multicast;
-optionally the hardened profile (:func:`harden`)."""
+optionally the hardened profile (:func:`harden`: mutual TLS and access control)."""
 
 from __future__ import annotations
 
-import atexit
-import hashlib
-import hmac
 import json
-import os
-import shutil
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
 import zenoh
+
+from agents import certs
 
 
 def make_config(
@@ -40,28 +36,123 @@ def make_config(
     return conf
 
 
-def _password(key: bytes, role: str) -> str:
-    return hmac.new(key, b"lmswarm zenoh password\0" + role.encode(), hashlib.sha256).hexdigest()
+def _rule(rid: str, flow: str, messages: Sequence[str], keys: Sequence[str]) -> dict:
+    return {
+        "id": rid,
+        "flows": [flow],
+        "messages": list(messages),
+        "permission": "allow",
+        "key_exprs": list(keys),
+    }
 
 
-def roles(n_agents: int) -> list[str]:
-    return ["world", *(f"agent{i}" for i in range(n_agents))]
+def acl(swarm: str, n_agents: int) -> dict:
+    """Zenoh ``access_control`` for every member of the hardened profile (the same on each).
 
+    Zenoh checks it on the node that holds it, per transport, against the remote end's
+    subject (its certificate's common name): ``ingress`` is what that remote may send here,
+    ``egress`` what this node may send it. Everything not allowed is denied; a session without
+    a member's certificate matches no subject. Ingress per role:
 
-def harden(conf: zenoh.Config, role: str, n_agents: int, key: bytes) -> None:
-    """The hardened profile: Zenoh transport authentication (user/password; the passwords are
-    derived from the swarm key, so a session without the key cannot join: its transports are
-    refused and nothing it puts is delivered).
+    - ``world``: put ``tick``; declare and answer the queryable ``seeker/*``; its token
+      ``alive/world``; subscribe to ``report/*`` and the agents' tokens;
+    - ``agent<i>``: put ``psi/i`` and ``report/i``; query ``seeker/i`` and the peers'
+      ``history/*``; declare and answer ``history/i`` (catch-up); its token ``alive/agent/i``;
+      subscribe to ``psi/*``, ``tick`` and every token;
+    - ``watch``: subscribe to ``tick``, ``report/*``, ``psi/*`` and every token, nothing else.
 
-    Every member holds the key, so it could derive every password; access control per member
-    (only the world on ``tick``, agent i alone on ``psi/i``) is not configured: ingress deny
-    rules by user name did not take effect when tried with Zenoh 1.10 (see docs/security.md).
+    Egress: any message on the swarm's keys to any member.
     """
-    folder = Path(tempfile.mkdtemp(prefix="lmswarm-zenoh-"))  # mode 700
-    atexit.register(shutil.rmtree, folder, True)
-    dictionary = folder / "users"
-    fd = os.open(dictionary, os.O_WRONLY | os.O_CREAT, 0o600)
-    with os.fdopen(fd, "w") as f:
-        f.writelines(f"{r}:{_password(key, r)}\n" for r in roles(n_agents))
-    auth = {"user": role, "password": _password(key, role), "dictionary_file": str(dictionary)}
-    conf.insert_json5("transport/auth/usrpwd", json.dumps(auth))
+
+    def k(*parts: object) -> str:
+        return "/".join(["lmswarm", swarm, *(str(p) for p in parts)])
+
+    alive = k("alive", "**")
+    watching = [
+        _rule(
+            "{}-sub",
+            "ingress",
+            ["declare_subscriber"],
+            [k("tick"), k("report", "*"), k("psi", "*")],
+        ),
+        _rule("{}-live", "ingress", ["declare_liveliness_subscriber", "liveliness_query"], [alive]),
+    ]
+    per_role: dict[str, list[dict]] = {
+        "world": [
+            _rule("{}-put", "ingress", ["put"], [k("tick")]),
+            _rule("{}-qbl", "ingress", ["declare_queryable", "reply"], [k("seeker", "*")]),
+            _rule("{}-sub", "ingress", ["declare_subscriber"], [k("report", "*")]),
+            _rule("{}-token", "ingress", ["liveliness_token"], [k("alive", "world")]),
+            _rule(
+                "{}-live",
+                "ingress",
+                ["declare_liveliness_subscriber", "liveliness_query"],
+                [k("alive", "agent", "*")],
+            ),
+        ],
+        "watch": watching,
+    }
+    for i in range(n_agents):
+        per_role[f"agent{i}"] = [
+            _rule("{}-put", "ingress", ["put"], [k("psi", i), k("report", i)]),
+            _rule("{}-query", "ingress", ["query"], [k("seeker", i), k("history", "*")]),
+            _rule("{}-qbl", "ingress", ["declare_queryable", "reply"], [k("history", i)]),
+            _rule("{}-token", "ingress", ["liveliness_token"], [k("alive", "agent", i)]),
+            _rule("{}-sub", "ingress", ["declare_subscriber"], [k("psi", "*"), k("tick")]),
+            watching[1],
+        ]
+    everything = [
+        "put",
+        "delete",
+        "declare_subscriber",
+        "query",
+        "reply",
+        "declare_queryable",
+        "liveliness_token",
+        "liveliness_query",
+        "declare_liveliness_subscriber",
+    ]
+    rules = [_rule("egress", "egress", everything, [k("**")])]
+    subjects = [{"id": "members", "cert_common_names": list(per_role)}]
+    policies = [{"rules": ["egress"], "subjects": ["members"]}]
+    for role, role_rules in per_role.items():
+        ids = []
+        for r in role_rules:
+            rid = r["id"].format(role)
+            rules.append({**r, "id": rid})
+            ids.append(rid)
+        subjects.append({"id": role, "cert_common_names": [role]})
+        policies.append({"rules": ids, "subjects": [role]})
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    }
+
+
+def harden(conf: zenoh.Config, role: str, n_agents: int, swarm: str, cert_dir: str | Path) -> None:
+    """The hardened profile for member ``role`` (``world``, ``agent<i>`` or ``watch``): mutual
+    TLS with the run's certificates in ``cert_dir`` (:mod:`agents.certs`; a session without a
+    certificate signed by the run's CA is refused at the transport), and the access control of
+    :func:`acl` (a member's certificate allows only its own role's messages). The endpoints
+    must be ``tls/`` ones (checked by the caller)."""
+    ca, pem, key = certs.paths(cert_dir, role)
+    tls = {
+        "root_ca_certificate": str(ca),
+        "listen_private_key": str(key),
+        "listen_certificate": str(pem),
+        "connect_private_key": str(key),
+        "connect_certificate": str(pem),
+        "enable_mtls": True,
+        # identity is the CA-signed common name, checked by the ACL; addresses vary by host
+        "verify_name_on_connect": False,
+    }
+    conf.insert_json5("transport/link/tls", json.dumps(tls))
+    conf.insert_json5("access_control", json.dumps(acl(swarm, n_agents)))
+
+
+def bad_endpoints(endpoints: Sequence[str]) -> list[str]:
+    """The endpoints the hardened profile cannot use (all but ``tls/``)."""
+    return [e for e in endpoints if not e.startswith("tls/")]

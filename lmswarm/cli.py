@@ -184,8 +184,14 @@ def _key_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--hardened",
         action="store_true",
-        help="Zenoh transport authentication (passwords derived from the swarm key): a "
-        "session without the key cannot join",
+        help="mutual TLS with one certificate per member and Zenoh access control per "
+        "member (tls/ endpoints; lmswarm swarm makes the run's certificates)",
+    )
+    p.add_argument(
+        "--tls-dir",
+        metavar="DIR",
+        help="with --hardened: the folder of the run's CA (ca.pem) and this member's "
+        "certificate and key (python -m agents.certs DIR N makes one)",
     )
     p.add_argument(
         "--key-file",
@@ -226,12 +232,23 @@ def _check_runtime_args(a: argparse.Namespace) -> None:
 
 def _harden(a: argparse.Namespace, conf, role: str, n: int, key: bytes | None) -> None:
     if not a.hardened:
+        if a.tls_dir:
+            raise ConfigError("--tls-dir goes with --hardened")
         return
     if key is None:
         raise ConfigError("--hardened needs a swarm key (it cannot go with --insecure)")
-    from agents.zconf import harden
+    from agents.certs import CertError
+    from agents.zconf import bad_endpoints, harden
 
-    harden(conf, role, n, key)
+    if not a.tls_dir:
+        raise ConfigError("--hardened needs --tls-dir DIR (the run's certificates)")
+    bad = bad_endpoints([*a.listen, *a.connect])
+    if bad:
+        raise ConfigError(f"--hardened needs tls/ endpoints, not {', '.join(bad)}")
+    try:
+        harden(conf, role, n, a.swarm, a.tls_dir)
+    except CertError as e:
+        raise ConfigError(str(e)) from None
 
 
 def _run_key(a: argparse.Namespace, sc: Scenario) -> bytes | None:
@@ -421,6 +438,7 @@ def cmd_swarm(a: argparse.Namespace) -> int:
         key,
         a.tick_timeout,
         a.hardened,
+        a.tls_dir,
     )
 
 

@@ -316,37 +316,3 @@ def test_insecure_mode_lets_a_stranger_forge_packets(attack):
     assert s["status"] == "completed" and s["authenticated"] is False
     assert s["rmse"] != pytest.approx(clean_rmse(steps), rel=1e-6)
     assert min(s["rejected"]) > 0
-
-
-def test_hardened_profile_refuses_sessions_without_credentials(tmp_path):
-    """--hardened: a session without credentials is refused at the transport (nothing it puts
-    arrives, so nothing is even counted); one with a member's credentials gets through to the
-    authenticated layers, which count its forgeries."""
-    from agents.zconf import harden
-
-    steps = 40
-    sw = Swarm(tmp_path, 2, ["--steps", str(steps), *FAST], "hard", hardened=True)
-    try:
-        stranger = zenoh.open(make_config(connect=[sw.wiring.world]))
-        conf = make_config(connect=[sw.wiring.world])
-        harden(conf, "agent0", 2, sw.key)
-        member = zenoh.open(conf)
-        wrong = P.Sealer(b"not the swarm key, long enough....")
-        n = 0
-        while sw.world.poll() is None:
-            stranger.put(P.key("hard", "tick"), wrong.seal("x", P.Hello(0, 1)))
-            stranger.put(P.key("hard", "report", 1), b"junk")
-            if n % 10 == 0:
-                member.put(P.key("hard", "report", 1), b"junk")
-            n += 1
-            time.sleep(0.01)
-        rc, _, err = sw.wait(60)
-        member.close()
-        stranger.close()
-    finally:
-        sw.stop()
-    assert rc == 0, err
-    s = _summary(sw)
-    assert s["status"] == "completed" and n > 50
-    assert s["dropped_tick"] == [0, 0]  # the stranger's ticks never arrived
-    assert 0 < s["world_dropped"]["report"] <= n // 10 + 1  # only the member's junk did

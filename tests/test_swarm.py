@@ -42,7 +42,8 @@ def _children_of(pid: int) -> list[int]:
 
 class Swarm:
     """World and agents started by hand, so a test can stall or kill one; all stopped at the
-    end. ``key`` None runs ``--insecure``, else the key is written to a mode-600 file."""
+    end. ``key`` None runs ``--insecure``, else the key is written to a mode-600 file;
+    ``tls_dir`` (the run's certificates) runs the hardened profile over tls/ endpoints."""
 
     def __init__(
         self,
@@ -53,10 +54,10 @@ class Swarm:
         start: bool = True,
         key: bytes | None = b"test swarm key 0123456789",
         world_opts: dict | None = None,
-        hardened: bool = False,
+        tls_dir: Path | None = None,
     ):
         self.n, self.args, self.swarm = n, ["--agents", str(n), *args], swarm
-        self.wiring = loopback(n)
+        self.wiring = loopback(n, "tls" if tls_dir else "tcp")
         self.ep = [self.wiring.world, *self.wiring.agents]
         tmp.mkdir(parents=True, exist_ok=True)
         self.out = tmp / "out"
@@ -65,7 +66,7 @@ class Swarm:
         if key is not None:
             kf = tmp / f"{swarm}.key"
             write_key_file(kf, key)
-            self.auth = {"key_file": kf, "hardened": hardened}
+            self.auth = {"key_file": kf, "hardened": tls_dir is not None, "tls_dir": tls_dir}
         self.errs = [tmp / f"{swarm}-agent{i}.err" for i in range(n)]
         self.world = subprocess.Popen(
             world_cmd(

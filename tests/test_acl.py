@@ -1,0 +1,180 @@
+"""The hardened profile, layer by layer, with a foreign Zenoh session as the attacker: refused at
+the transport (no certificate of the run's CA), denied by the access control (a member's
+certificate used for another member's keys), rejected by the MAC (a member's certificate on its
+own key, without the swarm key). Certificates are made on the spot (agents.certs, openssl).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import shutil
+import threading
+import time
+
+import numpy as np
+import pytest
+import zenoh
+
+from agents import certs
+from agents import protocol as P
+from agents.commands import free_ports
+from agents.zconf import acl, harden, make_config
+from lmswarm.codec import Codec
+from lmswarm.packets import Psi
+from tests.test_chaos import FAST, clean_rmse
+from tests.test_swarm import Swarm
+
+pytestmark = [
+    pytest.mark.zenoh,
+    pytest.mark.skipif(shutil.which("openssl") is None, reason="needs the openssl command"),
+]
+SW = "acl"
+
+
+@pytest.fixture(scope="module")
+def tls(tmp_path_factory):
+    """The run's certificates (4 agents), and a second CA's, as a stranger would make."""
+    d = tmp_path_factory.mktemp("tls")
+    return certs.generate(d / "run", certs.roles(4)), certs.generate(d / "other", certs.roles(4))
+
+
+def _session(role: str | None, folder, listen=(), connect=(), rules=True) -> zenoh.Session:
+    """A session with ``role``'s certificate; ``rules`` False drops its own access control
+    (an attacker's, so that what is denied is denied by the receiver)."""
+    conf = make_config(listen, connect)
+    if role is not None:
+        harden(conf, role, 4, SW, folder)
+        if not rules:
+            conf.insert_json5("access_control", '{"enabled": false}')
+    return zenoh.open(conf)
+
+
+def test_certificates_per_member_and_no_ca_key(tls):
+    run, _ = tls
+    names = sorted(p.name for p in run.iterdir())
+    assert "ca.key" not in names  # nobody can sign a member after the run's start
+    assert names == sorted(
+        ["ca.pem", *(f"{r}.{e}" for r in certs.roles(4) for e in ("pem", "key"))]
+    )
+    assert (run / "agent0.key").stat().st_mode & 0o077 == 0
+    with pytest.raises(certs.CertError, match=r"no agent9\.pem"):
+        certs.paths(run, "agent9")
+
+
+def test_acl_allows_each_role_only_its_own_keys():
+    a = acl(SW, 2)
+    assert a["default_permission"] == "deny" and a["enabled"] is True
+    by_id = {r["id"]: r for r in a["rules"]}
+    put = {p["subjects"][0]: [k for r in p["rules"] if "put" in by_id[r]["messages"]
+                              and by_id[r]["flows"] == ["ingress"] for k in by_id[r]["key_exprs"]]
+           for p in a["policies"][1:]}  # fmt: skip
+    assert put == {
+        "world": [f"lmswarm/{SW}/tick"],
+        "watch": [],
+        "agent0": [f"lmswarm/{SW}/psi/0", f"lmswarm/{SW}/report/0"],
+        "agent1": [f"lmswarm/{SW}/psi/1", f"lmswarm/{SW}/report/1"],
+    }
+    json.dumps(a)  # what Zenoh is given
+
+
+def test_each_layer_refuses_the_foreign_session(tls):
+    """A hardened member (agent 0) listening; foreign sessions connect and put on psi/0,
+    psi/1, tick and report/0. Without a certificate (plain tcp, or one of another CA) nothing
+    arrives; with agent 1's certificate only psi/1 and report/1 arrive (the rules deny the
+    rest); with the world's only tick."""
+    run, other = tls
+    port = free_ports(1)[0]
+    got: list[str] = []
+    lock = threading.Lock()
+
+    def on(sample) -> None:
+        with lock:
+            got.append(str(sample.key_expr).split("/", 2)[2])
+
+    keys = ["psi/0", "psi/1", "tick", "report/0", "report/1"]
+    cases = [
+        ("no certificate", None, run, "tcp", []),
+        ("another CA's agent 1", "agent1", other, "tls", []),
+        ("agent 1", "agent1", run, "tls", ["psi/1", "report/1"]),
+        ("the world", "world", run, "tls", ["tick"]),
+        ("the observer", "watch", run, "tls", []),
+    ]
+    seen = {}
+    with _session("agent0", run, listen=[f"tls/127.0.0.1:{port}"]) as s0:
+        subs = [s0.declare_subscriber(P.key(SW, k), on) for k in ("psi/*", "tick", "report/*")]
+        for label, role, folder, scheme, _ in cases:
+            with lock:
+                got.clear()
+            ep = f"{scheme}/127.0.0.1:{port}"
+            with _session(role, folder, connect=[ep], rules=False) as s1:
+                time.sleep(0.5)  # the transport is up (or refused) by then
+                for k in keys:
+                    s1.put(P.key(SW, k), b"x")
+                time.sleep(0.3)
+            with lock:
+                seen[label] = sorted(got)
+        for s in subs:
+            s.undeclare()
+    assert seen == {label: sorted(want) for label, _, _, _, want in cases}
+
+
+@pytest.mark.slow
+def test_hardened_swarm_under_attack_ends_as_the_clean_run(tls, tmp_path):
+    """The 4-agent hardened swarm (processes, tls/, ACL) while a stranger without a
+    certificate and a session with agent 1's certificate (but not the swarm key) attack:
+    the stranger delivers nothing; agent 1's certificate on psi/0, tick and report/0 is denied
+    (nothing arrives, nothing is counted). The run ends with the clean run's RMSE."""
+    run, _ = tls
+    steps = 40
+    sw = Swarm(tmp_path, 4, ["--steps", str(steps), *FAST], SW, start=False, tls_dir=run)
+    ticks: list[int] = []
+
+    def on_tick(sample) -> None:
+        with contextlib.suppress(P.MessageError):
+            m = P.Sealer(None).read(sample.payload.to_bytes(), (P.Tick,))
+            if m.nonce:  # the world's, not our own forgeries (which come back to us)
+                ticks.append(m.k)
+
+    try:
+        stranger = zenoh.open(make_config(connect=[sw.wiring.world.replace("tls/", "tcp/")]))
+        sw.start_agents()
+        time.sleep(1.0)  # the agents listen: connect to each, not through gossip
+        member = _session("agent1", run, connect=sw.ep, rules=False)
+        end = time.monotonic() + 10
+        while len(list(member.info.peers_zid())) < 5 and time.monotonic() < end:
+            time.sleep(0.05)
+        assert len(list(member.info.peers_zid())) == 5  # the world and every agent
+        sub = member.declare_subscriber(P.key(SW, "tick"), on_tick)
+        forge = Codec(16, b"a key that is not the swarm key")
+        wrong = P.Sealer(b"a key that is not the swarm key")
+        n = 0
+        while sw.world.poll() is None:
+            k = max(ticks, default=0)
+            for j in (0, 1):
+                psi = forge.encode(Psi(j, k + 1, 5, (1.0, 2.0, 0.0, 100.0), (0, 0, 0)))
+                member.put(P.key(SW, "psi", j), psi)
+                stranger.put(P.key(SW, "psi", j), psi)
+            for s in (member, stranger):
+                s.put(P.key(SW, "tick"), wrong.seal("x", P.Tick(k + 1, (0,), (), True, b"")))
+                s.put(P.key(SW, "report", 0), b"junk")
+            n += 1
+            time.sleep(0.01)
+        rc, _, err = sw.wait(60)
+        sub.undeclare()
+        member.close()
+        stranger.close()
+    finally:
+        sw.stop()
+    assert rc == 0, err
+    s = json.loads((sw.out / "summary.json").read_text())
+    assert s["status"] == "completed" and n > 50
+    assert s["dropped_tick"] == [0] * 4  # denied: neither session's ticks arrived
+    assert s["world_dropped"].get("report", 0) == 0  # denied on report/0
+    assert s["rejected"][1] == 0  # agent 1 never saw the forgeries on psi/0
+    # what does arrive (agent 1's certificate on psi/1) the MAC rejects, as in
+    # test_each_layer_refuses_the_foreign_session; how much arrives varies from run to run
+    # (see docs/security.md), so it is not asserted here
+    assert s["foreign"] == [0] * 4 and s["future"] == [0] * 4
+    assert s["rmse"] == pytest.approx(clean_rmse(steps), rel=1e-9)
+    assert np.isfinite(s["entropy"])
