@@ -25,6 +25,7 @@ import itertools
 import queue
 import secrets
 import sys
+import threading
 import time
 from collections.abc import Sequence
 
@@ -34,7 +35,7 @@ import zenoh
 from agents import protocol as P
 from agents import stop
 from lmswarm.agent import AgentCore
-from lmswarm.codec import Codec, FutureTick, PacketError, StaleTick, peek
+from lmswarm.codec import FutureTick, PacketError, StaleTick, peek
 from lmswarm.config import Scenario
 from lmswarm.seeker import Measurement
 from lmswarm.streams import link_seed
@@ -55,12 +56,6 @@ class _Refused(Exception):
 
 class AgentError(RuntimeError):
     """The agent cannot go on (no world, or the world left): one line, exit code 1."""
-
-
-def psi_codec(L: int, key: bytes | None, swarm: str, nonce: bytes) -> Codec:
-    """The Psi codec of one run: its tags bind the swarm's psi key prefix and the run nonce."""
-    context = b"".join((P.DOMAIN, nonce, b"\0", P.key(swarm, "psi").encode(), b"\0"))
-    return Codec(L, key, context)
 
 
 class AgentProcess:
@@ -99,6 +94,12 @@ class AgentProcess:
             ("rejected", "foreign", "replayed", "future", "stale", "skipped_ticks"), 0
         )
         self.counts["seeker_timeouts"] = 0
+        for name in ("caught_up", "catchup_rejected"):
+            self.counts[name] = 0
+        self.had: set[tuple[int, int]] = set()  # every (sender, tick) admitted (not pruned)
+        self.k_done = -1  # the last tick this agent handled
+        self.sent: dict[int, bytes] = {}  # own Psi packets by tick, served on history/<id>
+        self._sent_lock = threading.Lock()  # the queryable's thread reads them
         for why in ("late", "lost", "absent"):
             self.counts["missed_plans_" + why] = 0
         self.pre = dict.fromkeys(("rejected", "foreign", "future", "stale"), 0)  # in _on_psi
@@ -125,6 +126,9 @@ class AgentProcess:
                 P.key(swarm, "alive", "world"), self._on_world, history=True
             ),
         ]
+        self.history = session.declare_queryable(
+            P.key(swarm, "history", agent_id), self._on_history
+        )
         self.token = session.liveliness().declare_token(P.key(swarm, "alive", "agent", agent_id))
 
     # Zenoh callbacks: never block, never raise; hand over to the main loop
@@ -211,7 +215,7 @@ class AgentProcess:
                     continue
                 if m.challenge == challenge:
                     self.nonce = self.seal.nonce = m.nonce
-                    self.core.codec = psi_codec(self.core.model.L, self.key, self.swarm, m.nonce)
+                    self.core.codec = P.psi_codec(self.core.model.L, self.key, self.swarm, m.nonce)
                     return
                 self.drops.add("seeker")
             if self.world_gone:
@@ -234,6 +238,7 @@ class AgentProcess:
             self.counts[r.counter] += 1
             return
         self.arrived.add((psi.sender, psi.tick))
+        self.had.add((psi.sender, psi.tick))
         for d in self.net.send(t, psi.sender, data, [self.id], self.positions):
             heapq.heappush(self.due, (d.t_arrival, next(self.count), psi.sender, d.data))
 
@@ -355,6 +360,7 @@ class AgentProcess:
                 if i < self.n:
                     self.positions[i] = (x, y)
             if self.id not in tick.order:
+                self._back(tick.k)
                 continue
             started = True
             pending = self._tick(tick.k, list(tick.order))
@@ -420,6 +426,9 @@ class AgentProcess:
     def _tick(self, k: int, order: list[int]) -> P.Tick | None:
         sc, core = self.sc, self.core
         t_start = self._now()
+        if 0 <= self.k_done < k - 1:  # back from a stall: what the peers sent meanwhile
+            self._catch_up(self.k_done, k - 1)
+        self.k_done = k
         core.order = order
         z = self._measure(k)
         t_meas = self._now()
@@ -437,7 +446,7 @@ class AgentProcess:
         t_ready = self._now()
         had = set(seen)  # the earlier plans in hand when planning
         psi = core.decide() if k < K else core.report()
-        self.pub.put(core.codec.encode(psi))
+        self._send(k, core.codec.encode(psi))
         t_sent = self._now()
         others = set(order) - {self.id}  # the end of the tick: every peer's packet of tick k
         if nxt is None:
@@ -491,8 +500,75 @@ class AgentProcess:
         )
         self.rep.put(self.seal.seal(P.key(self.swarm, "report", self.id), rep))
 
+    def _back(self, k: int) -> None:
+        """Tell the world, authenticated, that this agent is up and saw tick k without itself
+        in the order (its liveliness token alone does not bring it back)."""
+        back = P.Back(self.id, k)
+        self.rep.put(self.seal.seal(P.key(self.swarm, "report", self.id), back))
+
+    # -- catch-up: each agent serves its own recent packets; a rejoined agent asks for them ---
+    def _send(self, k: int, data: bytes) -> None:
+        """Publish this tick's packet and keep it for catch-up queries (the last
+        CATCHUP_TICKS ticks)."""
+        self.pub.put(data)
+        with self._sent_lock:
+            self.sent[k] = data
+            self.sent.pop(k - P.CATCHUP_TICKS, None)
+
+    def _on_history(self, query: zenoh.Query) -> None:
+        """A peer's Catchup: one reply per kept packet in its tick range (Zenoh thread)."""
+        try:
+            ke = str(query.key_expr)
+            data = query.payload.to_bytes() if query.payload is not None else b""
+            m = self.seal.open(ke, data, (P.Catchup,))
+            if m.i == self.id or m.i >= self.n or m.k_to < m.k_from:
+                raise P.MessageError("not a peer's catch-up")
+            with self._sent_lock:
+                kept = [self.sent[t] for t in sorted(self.sent) if m.k_from <= t <= m.k_to]
+            mine = P.key(self.swarm, "history", self.id)
+            for packet in kept[: P.CATCHUP_TICKS]:
+                query.reply(mine, packet)
+        except Exception:  # a query that cannot be answered is dropped, never a crash
+            self.drops.add("history")
+
+    def _catch_up(self, k_from: int, k_to: int, timeout: float = 1.0) -> None:
+        """Ask every peer for its packets of ticks k_from..k_to and admit each reply as a Psi
+        of its key's agent: strictly decoded and authenticated (tick within the asked range),
+        at most CATCHUP_TICKS per peer, a (sender, tick) already admitted skipped. Counted:
+        ``caught_up`` (fused at this tick) and ``catchup_rejected``. Replies skip netem: they
+        are retransmissions of what the stall kept this agent from receiving."""
+        ke = P.key(self.swarm, "history", "*")
+        ask = self.seal.seal(ke, P.Catchup(self.id, max(k_from, 0), k_to))
+        per_peer: dict[int, int] = {}
+        replies = self.s.get(
+            ke,
+            payload=ask,
+            timeout=timeout,
+            target=zenoh.QueryTarget.ALL,  # every peer's queryable
+            consolidation=zenoh.ConsolidationMode.NONE,  # every reply, not one per key
+        )
+        for reply in replies:
+            if reply.ok is None:
+                continue
+            j = P.agent_id_from_key(str(reply.ok.key_expr), self.n)
+            if j is None or j == self.id or per_peer.get(j, 0) >= P.CATCHUP_TICKS:
+                self.counts["catchup_rejected"] += 1
+                continue
+            per_peer[j] = per_peer.get(j, 0) + 1
+            try:
+                psi = self.core.codec.decode(reply.ok.payload.to_bytes(), ticks=(k_from, k_to))
+            except PacketError:
+                self.counts["catchup_rejected"] += 1
+                continue
+            if psi.sender != j:
+                self.counts["catchup_rejected"] += 1
+            elif (j, psi.tick) not in self.had:
+                self.had.add((j, psi.tick))
+                self.core.receive(psi)
+                self.counts["caught_up"] += 1
+
     def close(self) -> None:
-        for d in (self.token, *self.subs):
+        for d in (self.token, self.history, *self.subs):
             with contextlib.suppress(Exception):
                 d.undeclare()
 

@@ -6,7 +6,10 @@ Keys (``<swarm>`` never empty and free of ``/ * $ # ?``, see :func:`check_swarm`
     lmswarm/<swarm>/seeker/<i>       the world's queryable: Join -> Welcome, Measure -> Reading
     lmswarm/<swarm>/tick             the world's clock: Tick
     lmswarm/<swarm>/report/<i>       instrumentation, never impaired: Hello, then Report per tick
-    lmswarm/<swarm>/alive/agent/<i>, lmswarm/<swarm>/alive/world     liveliness tokens
+                                     (Back when a tick leaves the agent out)
+    lmswarm/<swarm>/history/<i>      agent i's queryable: Catchup -> its recent Psi packets
+    lmswarm/<swarm>/alive/agent/<i>, lmswarm/<swarm>/alive/world     liveliness tokens (a
+        token's loss drops an agent at once; its return is only a hint, see Back)
 
 Every message here is one msgpack array ``[VERSION, KIND, *fields]`` (fields in the order of
 the dataclass, types checked exactly, lengths and ranges bounded); with a swarm key it is
@@ -28,7 +31,7 @@ from typing import Any, ClassVar
 
 import msgpack
 
-from lmswarm.codec import strict_unpack
+from lmswarm.codec import Codec, strict_unpack
 
 VERSION = 1
 TAG_LEN = 16
@@ -65,6 +68,12 @@ def agent_id_from_key(k: str, n: int = MAX_AGENTS) -> int | None:
         return None
     i = int(tail)
     return i if i < n else None
+
+
+def psi_codec(L: int, mac_key: bytes | None, swarm: str, nonce: bytes) -> Codec:
+    """The Psi codec of one run: its tags bind the swarm's psi key prefix and the run nonce."""
+    context = b"".join((DOMAIN, nonce, b"\0", key(swarm, "psi").encode(), b"\0"))
+    return Codec(L, mac_key, context)
 
 
 # -- field types: each checks one decoded msgpack value and returns the typed value ------------
@@ -208,6 +217,20 @@ class Hello(Message):
 
 
 @dataclass(frozen=True, slots=True)
+class Back(Message):
+    """During the run: agent ``i`` is up and saw tick ``k`` without itself in the order (back
+    from a stall, or dropped). Presence is this authenticated message, not the liveliness
+    token (a token carries no payload, so anyone can declare one): the world puts the agent
+    back into the order when a Back names a tick no older than its previous one."""
+
+    i: int
+    k: int
+
+    KIND: ClassVar[int] = 9
+    SCHEMA: ClassVar[tuple] = (_AGENT, _TICK)
+
+
+@dataclass(frozen=True, slots=True)
 class Report(Message):
     """Agent ``i`` at the end of tick ``k`` (instrumentation, never impaired).
 
@@ -299,8 +322,25 @@ class Reading(Message):
     SCHEMA: ClassVar[tuple] = (_TICK, _bool, _nan_float, _nan_float)
 
 
+CATCHUP_TICKS = 256  # ticks of its own packets an agent keeps and serves; replies per peer
+
+
+@dataclass(frozen=True, slots=True)
+class Catchup(Message):
+    """Agent ``i`` back from a stall asks its peers (``history/*``) for their Psi packets of
+    ticks ``k_from``..``k_to``; each peer answers with one reply per packet it still has (the
+    packet's bytes as sent on ``psi/<j>``, authenticated by their own MAC)."""
+
+    i: int
+    k_from: int
+    k_to: int
+
+    KIND: ClassVar[int] = 8
+    SCHEMA: ClassVar[tuple] = (_AGENT, _TICK, _TICK)
+
+
 KINDS: dict[int, type[Message]] = {
-    m.KIND: m for m in (Tick, Hello, Report, Join, Welcome, Measure, Reading)
+    m.KIND: m for m in (Tick, Hello, Report, Join, Welcome, Measure, Reading, Catchup, Back)
 }
 
 

@@ -6,8 +6,9 @@ matter), waits until every agent is alive and sees all its peers, then publishes
 ``barrier`` pacing starts tick k+1 when every live agent has reported tick k (or at the
 barrier timeout, derived from the observed tick time unless given), ``realtime`` every
 ``period`` seconds (late ticks are counted). An agent whose liveliness token disappears is
-dropped from the coordination order from the next tick on; one whose token comes back is put
-back, and both are recorded with their tick and time; an agent that misses the barrier
+dropped from the coordination order from the next tick on; one that comes back is put back
+when it says so in an authenticated Back (its returning token is only a hint: tokens cannot be
+authenticated), and both are recorded with their tick and time; an agent that misses the barrier
 timeout is not waited for again until it reports. Whatever happens the run ends with a
 :class:`RunResult` carrying its status and reason (the caller writes it).
 """
@@ -171,6 +172,7 @@ class _Run:
         self.silent_ticks = [0] * n
         self.links: dict[int, dict[str, int]] = {}
         self.late_ticks = 0
+        self.hints = 0  # liveliness tokens of lost agents (not enough to bring one back)
         self.durations: list[float] = []
         self.chain_said = False
         self.k = -1
@@ -190,10 +192,10 @@ class _Run:
     def handle(self, ev) -> None:
         kind, ke, val = ev
         if kind == "alive":
-            if val in self.lost and val not in self.alive:
-                self.rejoined.setdefault(val, []).append({"tick": self.k, "after_s": self._after()})
-                print(f"lmswarm world: agent {val} rejoined at tick {self.k}", file=sys.stderr)
-            self.alive.add(val)
+            if val in self.lost:  # a token is only a hint: the agent's Back brings it back
+                self.hints += 1
+            else:
+                self.alive.add(val)
         elif kind == "gone":
             if val in self.alive:
                 self.alive.discard(val)
@@ -209,14 +211,20 @@ class _Run:
         try:
             if i is None:
                 raise P.MessageError("no such agent")
-            m = w.seal.open(ke, data, (P.Hello, P.Report))
+            m = w.seal.open(ke, data, (P.Hello, P.Report, P.Back))
             if m.i != i or (isinstance(m, P.Report) and m.k > self.K):
                 raise P.MessageError("agent or tick out of range")
+            if isinstance(m, P.Back) and not self.k - 1 <= m.k <= self.k:
+                raise P.MessageError("a Back for another tick (late, or replayed)")
         except P.MessageError:
             w.drops.add("report")
             return
         self.heard.add(i)
         self.silent.discard(i)
+        if isinstance(m, P.Back) or (isinstance(m, P.Hello) and self.k < 0):
+            self._present(i)
+        if isinstance(m, P.Back):
+            return
         if isinstance(m, P.Hello):
             if m.peers >= w.n - 1:
                 self.ready.add(i)
@@ -240,6 +248,16 @@ class _Run:
         self.positions[i] = (m.state[0], m.state[1])
         if k == self.k:
             self.reported.add(i)
+
+    def _present(self, i: int) -> None:
+        """Agent i sent an authenticated Back (or, before the run, a Hello): it is in the
+        order from the next tick; recorded as a rejoin if it had been lost."""
+        if i in self.alive:
+            return
+        if i in self.lost:
+            self.rejoined.setdefault(i, []).append({"tick": self.k, "after_s": self._after()})
+            print(f"lmswarm world: agent {i} rejoined at tick {self.k}", file=sys.stderr)
+        self.alive.add(i)
 
     def _next_event(self, timeout: float) -> None:
         stop.check()
@@ -343,6 +361,7 @@ class _Run:
             "rejoined_agents": {str(i): v for i, v in self.rejoined.items()},
             "silent_ticks": self.silent_ticks,
             "late_ticks": self.late_ticks,
+            "token_hints": self.hints,
             "seeker_queries": w.served,
             "world_dropped": dict(w.drops.counts),
             "authenticated": w.seal.key is not None,

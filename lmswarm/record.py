@@ -40,6 +40,8 @@ PER_AGENT = (
     "future",  # packets for a tick after the receiver's window (dropped before the MAC)
     "stale",  # packets for a tick before the receiver's window (dropped before the MAC)
     "skipped_ticks",  # ticks never handled (a newer tick was waiting: late or stalled)
+    "caught_up",  # peers' packets of skipped ticks fused from a catch-up query on rejoin
+    "catchup_rejected",  # catch-up replies that failed to decode, authenticate or match
     "seeker_timeouts",  # ticks whose measurement the world did not answer in time
     "dropped_tick",  # tick messages dropped: malformed, forged, another run's or replayed
     "dropped_seeker",  # seeker answers dropped: malformed or forged

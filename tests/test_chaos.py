@@ -113,9 +113,23 @@ def test_stalled_agent_never_hangs_the_swarm_and_rejoins(attack):
     sw.agents[1].send_signal(signal.SIGSTOP)
     time.sleep(3.0)
     sw.agents[1].send_signal(signal.SIGCONT)
+    a.capture = True
     rc, _, err = sw.wait(120)
     assert rc == 0, err
     s = _summary(sw)
+    # catch-up (window 0): agent 1 fused every peer measurement of the run, those sent while
+    # it was away included; so its count equals a never-stalled agent's, but for the packet
+    # of the tick it was stopped in: sent after SIGCONT, the peers refused it as stale
+    final = {}
+    for key, data in a.captured:
+        if "/report/" in key:
+            with contextlib.suppress(P.MessageError):
+                m = READ.read(data, (P.Report,))
+                if m.k == 150:
+                    final[m.i] = dict(m.counters)
+    assert final[1]["caught_up"] > 0 and final[0]["caught_up"] == 0
+    assert 0 <= final[1]["fused"] - final[0]["fused"] <= 1, (final[0], final[1])
+    assert s["missed_measurements"][1] == 0 and s["caught_up"][1] == final[1]["caught_up"]
     assert s["status"] == "completed"
     assert "1" in s["lost_agents"] and "1" in s["rejoined_agents"], err
     assert s["rejoined_agents"]["1"][0]["tick"] > s["lost_agents"]["1"]["tick"]
@@ -257,15 +271,25 @@ def test_replay_within_the_run_takes_no_slot(attack):
 
 @pytest.mark.slow
 def test_sigkilled_agent_leaves_finite_metrics_over_those_that_finished(attack):
+    """SIGKILL agent 2; then a foreign session declares agent 2's liveliness token and replays
+    its captured Hello and reports: a token is only a hint and none of these is a fresh,
+    authenticated Back, so the world never waits for agent 2 again (no barrier timeout)."""
     sw, a = attack(40, "kill")
+    a.capture = True
     a.wait_tick(5)
     sw.agents[2].send_signal(signal.SIGKILL)
+    a.wait_tick(8)  # the world has dropped it (its TCP transports closed at once)
+    token = a.s.liveliness().declare_token(P.key(sw.swarm, "alive", "agent", 2))
+    for key, data in [c for c in a.captured if c[0] == P.key(sw.swarm, "report", 2)]:
+        a.put(key, data)
     rc, _, err = sw.wait(90)
+    token.undeclare()
     assert rc == 0, err
     s = _summary(sw)
     assert s["status"] == "completed" and s["finished_agents"] == [0, 1, 3]
     assert np.isfinite(s["rmse"]) and np.isfinite(s["entropy"])
     assert "2" in s["lost_agents"] and "2" not in s["rejoined_agents"]
+    assert s["token_hints"] >= 1 and s["silent_ticks"] == [0] * N, err
 
 
 @pytest.mark.slow

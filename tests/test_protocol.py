@@ -54,6 +54,8 @@ MESSAGES = [
     P.Welcome(b"c" * P.NONCE_LEN, NONCE),
     P.Measure(5, (1.0, -2.0, 0.25)),
     P.Reading(5, True, -60.5, 0.125),
+    P.Catchup(2, 5, 40),
+    P.Back(3, 41),
 ]
 
 
