@@ -92,6 +92,16 @@ def hardened_dir(n_agents: int) -> Path:
     return certs.generate(folder, certs.roles(n_agents))
 
 
+def _watch_auth(key: bytes | None, key_file: str | None, hardened: bool, tls: str | None) -> str:
+    """The authentication flags of the watch command the launcher suggests."""
+    if key is None:
+        return "--insecure"
+    if key_file is None:
+        why = "the run's key is in memory only; lmswarm swarm --key-file FILE lets the watch verify"
+        return f"--insecure: {why}" if not hardened else f"--key-file FILE --hardened: {why}"
+    return f"--key-file {key_file}" + (f" --hardened --tls-dir {tls}" if hardened else "")
+
+
 def run_swarm(
     passthrough: list[str],
     n_agents: int,
@@ -106,6 +116,7 @@ def run_swarm(
     tick_timeout: float | None = None,
     hardened: bool = False,
     tls_dir: str | None = None,
+    key_file: str | None = None,
 ) -> int:
     """Spawn and supervise the world and agents; returns the exit code. ``key`` None runs
     unauthenticated (the children get ``--insecure``). ``hardened`` wires them over TLS with
@@ -120,7 +131,7 @@ def run_swarm(
     if not quiet:
         print(
             f"lmswarm swarm: world at {wiring.world} (lmswarm watch --swarm {swarm} "
-            f"--connect {wiring.world})",
+            f"--connect {wiring.world} {_watch_auth(key, key_file, hardened, tls_dir)})",
             flush=True,
         )
     kids = Children(keys.child_env(key))

@@ -7,8 +7,15 @@ liveliness token, so the swarm does not know it is there): the world's clock
 watch started are seen). Zenoh callbacks only put ``(kind, key, bytes)`` on a queue; the main
 thread folds them into a :class:`SwarmView` and renders. Connecting to the world is enough:
 Zenoh's gossip then links the watch to every agent, since each agent listens. The swarm name
-must match the run's (``lmswarm swarm`` prints the name it generated). Messages are decoded
-strictly but not authenticated (the watch holds no key): it shows what is on the wire.
+must match the run's (``lmswarm swarm`` prints the name it generated).
+
+With the swarm key (``--key-file``, as for ``world`` and ``agent``) the watch shows only what
+it authenticated: the run's nonce comes from the first tick whose tag verifies under the nonce
+it names, and from then on ticks (newer than the last), reports and Psi packets are checked
+as the members check them; anything else is counted (``rejected``), as are the messages that
+came before the first authentic tick (``unverified``: no nonce to check them with yet).
+With ``--insecure`` messages are decoded strictly but not authenticated: it shows what is on
+the wire.
 
 On a terminal the view is redrawn in place about four times a second. Otherwise one block is
 printed per tick, when the tick is complete (every agent in its order reported it, or
@@ -103,9 +110,12 @@ class AgentView:
 class SwarmView:
     """The swarm as seen from the key space; ``feed`` takes one event from the queue."""
 
-    def __init__(self, swarm: str, codec: Codec):
-        self.swarm, self.codec = swarm, codec
-        self.seal = P.Sealer(None)
+    def __init__(self, swarm: str, codec: Codec, key: bytes | None = None):
+        self.swarm, self.codec, self.key = swarm, codec, key
+        self.seal = P.Sealer(key)
+        self.nonce: bytes | None = None  # the run's, from the first authentic tick (keyed)
+        self.rejected = 0  # keyed: messages that failed to decode or authenticate
+        self.unverified = 0  # keyed: messages before the first authentic tick
         self.agents: dict[int, AgentView] = {}
         self.world_alive: bool | None = None
         self.k: int | None = None  # latest tick (the stop tick at the end)
@@ -152,18 +162,39 @@ class SwarmView:
         now = time.monotonic() if now is None else now
         try:
             if kind == "tick":
-                self._tick(data, now)
+                self._tick(key, data, now)
             elif kind == "report":
-                self._report(data)
+                self._report(key, data)
             elif kind == "psi":
                 self._psi(key, data)
             elif kind in ("alive", "gone"):
                 self._alive(key, kind == "alive")
+        except _Unverified:
+            self.unverified += 1
         except P.MessageError:
-            self.bad_messages += 1
+            if self.key is None:
+                self.bad_messages += 1
+            else:
+                self.rejected += 1
 
-    def _tick(self, data: bytes, now: float) -> None:
-        t = self.seal.read(data, (P.Tick,))
+    def _open(self, key: str, data: bytes, kinds: tuple[type[P.Message], ...]) -> P.Message:
+        """The message, authenticated with the key (once the nonce is known), or as read."""
+        if self.key is None:
+            return self.seal.read(data, kinds)
+        if self.nonce is None:
+            raise _Unverified
+        return self.seal.open(key, data, kinds)
+
+    def _tick(self, key: str, data: bytes, now: float) -> None:
+        if self.key is not None and self.nonce is None:  # the first authentic tick: the nonce
+            named = self.seal.read(data, (P.Tick,)).nonce
+            self.seal.open(key, data, (P.Tick,), nonce=named)
+            self.nonce = self.seal.nonce = named
+            self.codec = P.psi_codec(self.codec.L, self.key, self.swarm, named)
+        t = self._open(key, data, (P.Tick,))
+        newer = self.k is None or t.k > self.k
+        if self.key is not None and (t.nonce != self.nonce or not newer):
+            raise P.MessageError("another run's tick, or a replay")
         self.k = t.k
         if t.stop:
             self.stopped, self.t_stop = True, now
@@ -172,9 +203,13 @@ class SwarmView:
         for i, x, y in t.positions:
             self.agent(i).xy = (x, y)
 
-    def _report(self, data: bytes) -> None:
-        r = self.seal.read(data, (P.Hello, P.Report))
+    def _report(self, key: str, data: bytes) -> None:
+        r = self._open(key, data, (P.Hello, P.Report, P.Back))
+        if r.i != P.agent_id_from_key(key):
+            raise P.MessageError("a report on another agent's key")
         a = self.agent(r.i)
+        if isinstance(r, P.Back):
+            return
         if isinstance(r, P.Hello):
             a.peers = r.peers
             return
@@ -196,8 +231,10 @@ class SwarmView:
         i = P.agent_id_from_key(key)
         if i is None:
             return
+        if self.key is not None and self.nonce is None:
+            raise _Unverified
         try:
-            psi = self.codec.decode(data, verify=False)
+            psi = self.codec.decode(data, verify=self.key is not None)
         except PacketError:
             psi = None
         bad = psi is None or psi.sender != i  # undecodable, or on another agent's key
@@ -269,7 +306,16 @@ def render(v: SwarmView, k: int | None = None, now: float | None = None) -> str:
         )
     if v.bad_messages:
         lines.append(f"unparsable tick/report messages: {v.bad_messages}")
+    if v.rejected or v.unverified:
+        lines.append(
+            f"not shown: {v.rejected} tick/report messages rejected (malformed or not "
+            f"authentic), {v.unverified} before the first authentic tick"
+        )
     return "\n".join(lines)
+
+
+class _Unverified(Exception):
+    """A message that came before the run's nonce was known (keyed watch)."""
 
 
 class _Sink:
@@ -300,11 +346,13 @@ def watch(
     timeout: float | None = None,
     out: TextIO | None = None,
     tty: bool | None = None,
+    key: bytes | None = None,
 ) -> int:
-    """Watch ``swarm`` until its stop tick; returns the exit code (see the module doc)."""
+    """Watch ``swarm`` until its stop tick; returns the exit code (see the module doc).
+    ``key`` None reads without authenticating (``--insecure``)."""
     out = sys.stdout if out is None else out
     tty = (out.isatty() and not once) if tty is None else tty
-    view = SwarmView(swarm, codec)
+    view = SwarmView(swarm, codec, key)
     sink = _Sink()
     with zenoh.open(conf) as session:
         subs = [

@@ -439,6 +439,7 @@ def cmd_swarm(a: argparse.Namespace) -> int:
         a.tick_timeout,
         a.hardened,
         a.tls_dir,
+        a.key_file,
     )
 
 
@@ -447,9 +448,13 @@ def cmd_watch(a: argparse.Namespace) -> int:
     from lmswarm.codec import Codec
 
     sc = load_scenario(a.scenario)  # the codec (quantizer levels) of the run
+    if a.agents is not None and not 1 <= a.agents <= 256:
+        raise ConfigError("--agents must be in 1..256")
+    key = _run_key(a, sc)
     conf = _zconf(a)
+    _harden(a, conf, "watch", a.agents or sc.scenario.agents, key)
     _graceful_sigterm()
-    return watch(conf, a.swarm, Codec(sc.quantizer.levels), a.once, a.timeout)
+    return watch(conf, a.swarm, Codec(sc.quantizer.levels), a.once, a.timeout, key=key)
 
 
 def cmd_table2(a: argparse.Namespace) -> int:
@@ -602,6 +607,13 @@ def make_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("watch", help="show a running swarm live (read-only Zenoh observer)")
     _zenoh_args(p)
     p.add_argument("--scenario", metavar="FILE", help="the run's TOML scenario, for its codec")
+    p.add_argument(
+        "--agents",
+        type=int,
+        metavar="N",
+        help="the swarm's size, for --hardened's access rules (default: the scenario's)",
+    )
+    _key_args(p)
     p.add_argument("--once", action="store_true", help="print one block after the first tick")
     p.add_argument(
         "--timeout",

@@ -84,6 +84,33 @@ def test_view_shows_a_tick_once_complete_even_if_the_next_tick_overtook_a_report
     assert last.splitlines()[2].split()[1] == "NO"
 
 
+def test_keyed_view_shows_only_what_it_authenticated():
+    """With the key: nothing is shown before the first authentic tick (counted unverified);
+    forged ticks, reports and Psi (another key, another run's nonce, a replayed tick, a report
+    on another agent's key) are counted, not shown."""
+    key = b"k" * 16
+    other = P.Sealer(b"x" * 16, b"n" * 16)
+    v = SwarmView("s", Codec(16), key)
+    v.feed("report", "lmswarm/s/report/0", _report(0, 0), now=0.0)  # before any tick
+    v.feed("tick", "lmswarm/s/tick", other.seal("lmswarm/s/tick", P.Tick(0, (0,), (), False,
+                                                 b"n" * 16)), now=0.0)  # fmt: skip
+    assert v.unverified == 1 and v.rejected == 1 and v.k is None  # a forged tick: no nonce
+    v.feed("tick", "lmswarm/s/tick", _tick(0, [0, 1], {0: (1.0, 2.0)}), now=0.0)
+    assert v.nonce == b"n" * 16 and v.k == 0
+    v.feed("tick", "lmswarm/s/tick", _tick(0, [0, 1], {}), now=0.01)  # a replay
+    v.feed("report", "lmswarm/s/report/1", _report(0, 0), now=0.01)  # agent 0's on 1's key
+    v.feed("report", "lmswarm/s/report/0", other.seal("lmswarm/s/report/0",
+                                                      P.Hello(0, 1)), now=0.01)  # fmt: skip
+    assert v.rejected == 4
+    v.feed("report", "lmswarm/s/report/0", _report(0, 0), now=0.02)
+    assert v.agent(0).report_at(0) is not None
+    good = P.psi_codec(16, key, "s", b"n" * 16)
+    v.feed("psi", "lmswarm/s/psi/1", _psi(good, 1, 0), now=0.02)
+    v.feed("psi", "lmswarm/s/psi/1", _psi(Codec(16, key), 1, 0), now=0.02)  # no run binding
+    assert v.agent(1).psi_at(0) == (2, 2 * len(_psi(good, 1, 0)), 1)
+    assert "not shown: 4 tick/report messages rejected" in render(v, now=0.03)
+
+
 def _wait_for(path: Path, text: str, timeout: float) -> bool:
     end = time.monotonic() + timeout
     while time.monotonic() < end:
@@ -113,7 +140,8 @@ def test_watch_follows_a_real_swarm_and_exits_on_the_stop_tick(tmp_path):
         spawn("world", world_cmd(wiring, "testwatch", common, quiet=True, key_file=kf))
         w_out, w_err = spawn(
             "watch",
-            [*CLI, "watch", "--connect", wiring.world, "--swarm", "testwatch", "--timeout", "20"],
+            [*CLI, "watch", "--connect", wiring.world, "--swarm", "testwatch", "--timeout", "20"]
+            + ["--key-file", str(kf)],
         )
         assert _wait_for(w_err, "is alive", 15), w_err.read_text()
         for i in (0, 1):
@@ -127,11 +155,14 @@ def test_watch_follows_a_real_swarm_and_exits_on_the_stop_tick(tmp_path):
         assert {int(k) for k in re.findall(r"swarm testwatch  tick (\d+)", text)} == set(range(7))
         assert "stop: the world ended the run after tick 6" in text
         last = text.split("\n\n")[-2].splitlines()  # the block of tick 6
-        rows = {int(r.split()[0]): r.split() for r in last[2:]}
+        rows = {int(r.split()[0]): r.split() for r in last[2:] if r[:5].strip().isdigit()}
         assert sorted(rows) == [0, 1]
         for f in rows.values():
             assert f[2] == "6"  # both reported the last tick
-            assert int(f[14]) > 0 and f[16] == "0"  # Psi seen, none undecodable
+            assert int(f[14]) > 0 and f[16] == "0"  # Psi seen, all authentic
+        # every tick and report was authentic; the hellos before the first tick (no nonce yet)
+        # are not shown
+        assert "not shown: 0 tick/report messages rejected" in last[-1]
     finally:
         for p in procs.values():
             if p.poll() is None:
