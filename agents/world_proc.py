@@ -392,6 +392,8 @@ def format_run_counters(s: dict) -> str | None:
         ("missed plans of lost agents", "missed_plans_lost"),
         ("missed plans never received", "missed_plans_absent"),
         ("skipped ticks", "skipped_ticks"),
+        ("packets caught up on rejoin", "caught_up"),
+        ("catch-up replies rejected", "catchup_rejected"),
         ("seeker timeouts", "seeker_timeouts"),
         ("ticks without a report", "silent_ticks"),
     ):
@@ -400,6 +402,8 @@ def format_run_counters(s: dict) -> str | None:
             out.append(f"{label} per agent: " + " ".join("-" if x is None else str(x) for x in v))
     if s.get("late_ticks"):
         out.append(f"late ticks: {s['late_ticks']}")
+    if s.get("token_hints"):
+        out.append(f"liveliness tokens of lost agents (hints, not presence): {s['token_hints']}")
     if s.get("world_dropped"):
         out.append(
             "dropped by the world: "

@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import json
 import shutil
+import signal
 import threading
 import time
 
@@ -178,3 +179,33 @@ def test_hardened_swarm_under_attack_ends_as_the_clean_run(tls, tmp_path):
     assert s["foreign"] == [0] * 4 and s["future"] == [0] * 4
     assert s["rmse"] == pytest.approx(clean_rmse(steps), rel=1e-9)
     assert np.isfinite(s["entropy"])
+
+
+@pytest.mark.slow
+def test_hardened_stall_rejoins_and_catches_up_through_the_rules(tls, tmp_path):
+    """SIGSTOP agent 1 for 3 s in the hardened swarm: its Back (report/1) and catch-up query
+    (history/*, answered on history/j) pass the rules; it fuses every peer measurement. The
+    observer's certificate is enough to follow the ticks."""
+    run, _ = tls
+    sw = Swarm(tmp_path, 4, ["--steps", "150", *FAST], SW, start=False, tls_dir=run)
+    ticks: list[int] = []
+    try:
+        watcher = _session("watch", run, connect=[sw.wiring.world])
+        sub = watcher.declare_subscriber(P.key(SW, "tick"), lambda s: ticks.append(1))
+        sw.start_agents()
+        end = time.monotonic() + 60
+        while len(ticks) < 5 and time.monotonic() < end:
+            time.sleep(0.01)
+        sw.agents[1].send_signal(signal.SIGSTOP)
+        time.sleep(3.0)
+        sw.agents[1].send_signal(signal.SIGCONT)
+        rc, _, err = sw.wait(120)
+        sub.undeclare()
+        watcher.close()
+    finally:
+        sw.stop()
+    assert rc == 0, err
+    s = json.loads((sw.out / "summary.json").read_text())
+    assert s["status"] == "completed" and "1" in s["rejoined_agents"], err
+    assert s["caught_up"][1] > 0 and s["missed_measurements"][1] == 0
+    assert s["silent_ticks"] == [0] * 4
