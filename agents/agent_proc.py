@@ -8,6 +8,10 @@ the tick's Psi of the agents before it, plan and publish its own Psi, wait for t
 tick's packets (at most until t + (n + 1) * deadline_s), fuse, fly, and report to the world on
 the instrumentation key. When several ticks are waiting (after a stall, or a realtime period
 shorter than the tick's work) only the newest is handled, the others are counted skipped.
+A tick that leaves this agent out of the order (it was dropped) is answered with an
+authenticated Back, which is what puts it back; the first tick it handles after a gap starts
+with a catch-up query to the peers' ``history`` queryables for the packets of the ticks it
+missed (each agent serves its own last packets there).
 
 Every received message is strictly decoded and, with a swarm key, authenticated before it
 changes anything. A Psi packet passes, in order: its key (a member's, not this agent's), the

@@ -21,7 +21,7 @@ from agents import certs
 from agents import protocol as P
 from agents.commands import free_ports
 from agents.zconf import acl, harden, make_config
-from lmswarm.codec import Codec
+from lmswarm.codec import Codec, PacketError
 from lmswarm.packets import Psi
 from tests.test_chaos import FAST, clean_rmse
 from tests.test_swarm import Swarm
@@ -83,15 +83,28 @@ def test_each_layer_refuses_the_foreign_session(tls):
     """A hardened member (agent 0) listening; foreign sessions connect and put on psi/0,
     psi/1, tick and report/0. Without a certificate (plain tcp, or one of another CA) nothing
     arrives; with agent 1's certificate only psi/1 and report/1 arrive (the rules deny the
-    rest); with the world's only tick."""
+    rest), and the MAC rejects the Psi forged without the swarm key; with the world's only
+    tick."""
     run, other = tls
     port = free_ports(1)[0]
     got: list[str] = []
     lock = threading.Lock()
+    nonce = b"n" * P.NONCE_LEN
+    codec = P.psi_codec(16, b"the swarm key, 16+ bytes", SW, nonce)  # agent 0's
+    forged = P.psi_codec(16, b"not the swarm key, 16+", SW, nonce).encode(
+        Psi(1, 3, 5, (1.0, 2.0, 0.0, 100.0), (0, 0, 0))
+    )
+    mac_rejected: list[str] = []
 
     def on(sample) -> None:
+        k = str(sample.key_expr).split("/", 2)[2]
+        if k.startswith("psi/"):
+            try:
+                codec.decode(sample.payload.to_bytes())
+            except PacketError:
+                mac_rejected.append(k)
         with lock:
-            got.append(str(sample.key_expr).split("/", 2)[2])
+            got.append(k)
 
     keys = ["psi/0", "psi/1", "tick", "report/0", "report/1"]
     cases = [
@@ -111,13 +124,14 @@ def test_each_layer_refuses_the_foreign_session(tls):
             with _session(role, folder, connect=[ep], rules=False) as s1:
                 time.sleep(0.5)  # the transport is up (or refused) by then
                 for k in keys:
-                    s1.put(P.key(SW, k), b"x")
+                    s1.put(P.key(SW, k), forged if k.startswith("psi/") else b"x")
                 time.sleep(0.3)
             with lock:
                 seen[label] = sorted(got)
         for s in subs:
             s.undeclare()
     assert seen == {label: sorted(want) for label, _, _, _, want in cases}
+    assert mac_rejected == ["psi/1"]  # the one forgery that passed the rules failed the MAC
 
 
 @pytest.mark.slow
