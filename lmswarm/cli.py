@@ -186,8 +186,14 @@ def _key_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--hardened",
         action="store_true",
-        help="Zenoh transport authentication (passwords derived from the swarm key): a "
-        "session without the key cannot join",
+        help="mutual TLS with one certificate per member and Zenoh access control per "
+        "member (tls/ endpoints; lmswarm swarm makes the run's certificates)",
+    )
+    p.add_argument(
+        "--tls-dir",
+        metavar="DIR",
+        help="with --hardened: the folder of the run's CA (ca.pem) and this member's "
+        "certificate and key (python -m agents.certs DIR N makes one)",
     )
     p.add_argument(
         "--key-file",
@@ -228,12 +234,23 @@ def _check_runtime_args(a: argparse.Namespace) -> None:
 
 def _harden(a: argparse.Namespace, conf, role: str, n: int, key: bytes | None) -> None:
     if not a.hardened:
+        if a.tls_dir:
+            raise ConfigError("--tls-dir goes with --hardened")
         return
     if key is None:
         raise ConfigError("--hardened needs a swarm key (it cannot go with --insecure)")
-    from agents.zconf import harden
+    from agents.certs import CertError
+    from agents.zconf import bad_endpoints, harden
 
-    harden(conf, role, n, key)
+    if not a.tls_dir:
+        raise ConfigError("--hardened needs --tls-dir DIR (the run's certificates)")
+    bad = bad_endpoints([*a.listen, *a.connect])
+    if bad:
+        raise ConfigError(f"--hardened needs tls/ endpoints, not {', '.join(bad)}")
+    try:
+        harden(conf, role, n, a.swarm, a.tls_dir)
+    except CertError as e:
+        raise ConfigError(str(e)) from None
 
 
 def _run_key(a: argparse.Namespace, sc: Scenario) -> bytes | None:
@@ -423,6 +440,8 @@ def cmd_swarm(a: argparse.Namespace) -> int:
         key,
         a.tick_timeout,
         a.hardened,
+        a.tls_dir,
+        a.key_file,
     )
 
 
@@ -431,9 +450,13 @@ def cmd_watch(a: argparse.Namespace) -> int:
     from lmswarm.codec import Codec
 
     sc = load_scenario(a.scenario)  # the codec (quantizer levels) of the run
+    if a.agents is not None and not 1 <= a.agents <= 256:
+        raise ConfigError("--agents must be in 1..256")
+    key = _run_key(a, sc)
     conf = _zconf(a)
+    _harden(a, conf, "watch", a.agents or sc.scenario.agents, key)
     _graceful_sigterm()
-    return watch(conf, a.swarm, Codec(sc.quantizer.levels), a.once, a.timeout)
+    return watch(conf, a.swarm, Codec(sc.quantizer.levels), a.once, a.timeout, key=key)
 
 
 def cmd_table2(a: argparse.Namespace) -> int:
@@ -587,6 +610,13 @@ def make_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("watch", help="show a running swarm live (read-only Zenoh observer)")
     _zenoh_args(p)
     p.add_argument("--scenario", metavar="FILE", help="the run's TOML scenario, for its codec")
+    p.add_argument(
+        "--agents",
+        type=int,
+        metavar="N",
+        help="the swarm's size, for --hardened's access rules (default: the scenario's)",
+    )
+    _key_args(p)
     p.add_argument("--once", action="store_true", help="print one block after the first tick")
     p.add_argument(
         "--timeout",
