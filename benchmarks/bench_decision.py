@@ -6,24 +6,31 @@ lines: {"bench": "decision", "bits": K, "particles": 200, "median_ms": ...,
 "run_median_ms": ...}, the first figure on a belief warmed up for 30 steps *at that K* (the
 cost depends on how wide the cloud stays, so a belief from another K would mislead), the
 second the median over every decision of a full run (``--run-steps``, 100 by default) at K.
-``--clock cpu`` times ``median_ms`` in process CPU time (for a shared machine, where wall time
-measures the other users); ``run_median_ms`` is always the agents' own wall-time record.
-Every line carries the 1-minute load average when it was printed.
+``--clock cpu`` times both figures in process CPU time (for a shared machine, where wall time
+measures the other users): ``median_ms`` by the benchmark's clock, ``run_median_ms`` from the
+agents' own CPU-time record of each decision (``AgentCore.decision_cpu``; with the wall clock,
+their wall-time record). BLAS runs one thread, as in ``lmswarm`` runs (``lmswarm.cli``): a
+second OpenBLAS thread on a shared 2-core machine made the K = 6 figure vary 2x between
+invocations. Every line carries the 1-minute load average when it was printed.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import time
 
-import numpy as np
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
 
-from lmswarm.agent import AgentCore
-from lmswarm.config import Scenario
-from lmswarm.packets import Psi
-from lmswarm.simulator import simulate
+import numpy as np  # noqa: E402
+
+from lmswarm.agent import AgentCore  # noqa: E402
+from lmswarm.config import Scenario  # noqa: E402
+from lmswarm.packets import Psi  # noqa: E402
+from lmswarm.simulator import simulate  # noqa: E402
 
 CLOCKS = {"wall": time.perf_counter, "cpu": time.process_time}
 
@@ -53,6 +60,24 @@ def _decision_ms(sc: Scenario, reps: int, warm_steps: int, clock=time.perf_count
     return round(float(np.median(times)) * 1e3, 2)
 
 
+@contextlib.contextmanager
+def _decision_cpu():
+    """Collect every agent's CPU-time record of its decisions (``decision_cpu``) meanwhile."""
+    out: list[float] = []
+    decide = AgentCore.decide
+
+    def recorded(self: AgentCore) -> Psi:
+        psi = decide(self)
+        out.append(self.decision_cpu)
+        return psi
+
+    AgentCore.decide = recorded
+    try:
+        yield out
+    finally:
+        AgentCore.decide = decide
+
+
 def bench(N: int, reps: int, clock=time.perf_counter, warm_steps: int = 30) -> dict:
     sc = Scenario().replace(filter={"particles": N})
     return {
@@ -75,8 +100,10 @@ def bench_bits(
         "median_ms": _decision_ms(sc, reps, warm_steps, clock),
     }
     if run_steps:
-        res = simulate(sc.replace(scenario={"n_steps": run_steps}), seed=2)
-        out["run_median_ms"] = round(float(np.median(res.decision_s)) * 1e3, 2)
+        with _decision_cpu() as cpu:
+            res = simulate(sc.replace(scenario={"n_steps": run_steps}), seed=2)
+        run = cpu if clock is time.process_time else res.decision_s
+        out["run_median_ms"] = round(float(np.median(run)) * 1e3, 2)
         out["run_steps"] = run_steps
     return out
 

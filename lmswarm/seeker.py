@@ -342,8 +342,10 @@ class CellTables:
         Hc = -sum_qr w_q v_r Pr_q Pb_r log(Pr_q Pb_r) - nd log nd = H~r S~b + H~b S~r + h(nd).
         """
         c0, c1, _ = cols.indices(self.Qr)
-        r = np.take(self.RX, loc.i, axis=0)
-        b = np.take(self.BX, loc.j, axis=0)
+        # fancy indexing gathers whole rows (memcpy each); np.take along axis 0 copies element
+        # by element, 3x slower for the 67-wide rows at K = 6-8
+        r = self.RX[loc.i]
+        b = self.BX[loc.j]
         nd = np.clip(1.0 - r[..., 2] * b[..., 2], 0.0, 1.0)
         Hc = r[..., 1] * b[..., 0] + b[..., 1] * r[..., 0] - xlogy(nd, nd)
         return r[..., 3 + c0 : 3 + c1], b[..., 3:], nd, Hc
