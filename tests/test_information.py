@@ -125,11 +125,12 @@ def _run_beliefs(bits: int) -> tuple:
     return sc, SeekerModel(sc.seeker, sc.quantizer, sc.prior), tuple(out)
 
 
-@pytest.mark.parametrize("bits", [2, 4, 5, 8])
+@pytest.mark.parametrize("bits", [2, 4, 5, 7, 8])
 def test_bounded_rule_agrees_with_every_cell(bits):
     """With the same samples, the bounded cell rule's information is within 1e-3 nat of the
-    every-cell sum for every candidate (measured: <= 5e-4, benchmarks/accuracy_information),
-    for two-step plans (one-step plans after an earlier agent's pose at K = 8, where the
+    every-cell sum for every candidate (measured: <= 1.4e-4 at K = 1-8, T = 1-2,
+    benchmarks/accuracy_information), for two-step plans (K = 7 is the first rss lattice, every
+    2nd cell; one-step plans after an earlier agent's pose at K = 8, where the
     every-cell reference costs 65536 cells a symbol), and picks the same plan."""
     sc, model, beliefs = _run_beliefs(bits)
     T, beliefs, reps = (1, beliefs[1:], 2) if bits == 8 else (2, beliefs, 3)
@@ -144,10 +145,10 @@ def test_bounded_rule_agrees_with_every_cell(bits):
             assert np.argmax(b) == np.argmax(a) or a.max() - a[np.argmax(b)] < 1e-3
 
 
-@pytest.mark.parametrize("bits", [1, 4, 6, 8])
+@pytest.mark.parametrize("bits", [1, 4, 6, 7, 8])
 def test_one_step_information_matches_exact_enumeration(bits):
     """A single symbol with nothing before it is computed without sampling: within 5e-4
-    nat of exact enumeration (measured: <= 2.4e-4) on beliefs from real runs."""
+    nat of exact enumeration (measured: <= 1.2e-4 at K = 1-8) on beliefs from real runs."""
     sc, model, beliefs = _run_beliefs(bits)
     A = all_sequences(1)
     for X, W, s in beliefs:
@@ -177,3 +178,21 @@ def test_rb_picks_the_exact_best_two_step_plan_on_run_beliefs(bits):
             gap.append(ex.max() - ex.min())
     assert np.mean(picks) >= 0.6, np.mean(picks)
     assert np.mean(regret) < 0.1 * np.mean(gap), (np.mean(regret), np.mean(gap))
+
+
+def test_bounded_rule_width_does_not_grow_with_the_bits():
+    """The bounded rule sums at most 67 rss x 8 bearing representative cells a symbol for
+    every K (every cell up to 32 x 8, then the rss lattice and 6 bearing nodes), so a
+    decision's cost is bounded in L; the every-cell rule keeps all L x L."""
+    widths = {}
+    for bits in range(1, 9):
+        sc = SC.replace(quantizer={"bits": bits})
+        model = SeekerModel(sc.seeker, sc.quantizer, sc.prior)
+        tab = model.tables()
+        widths[bits] = (tab.Qr, tab.Qb)
+        assert tab.wr.sum() == pytest.approx(model.L) and tab.wb.sum() == pytest.approx(model.L)
+    assert widths[4] == (16, 6) and widths[5] == (32, 6), widths
+    assert all(qr <= 67 and qb <= 8 for qr, qb in widths.values()), widths
+    sc = SC.replace(quantizer={"bits": 8})
+    full = SeekerModel(sc.seeker, sc.quantizer, sc.prior).tables("all")
+    assert (full.Qr, full.Qb) == (256, 256)
