@@ -24,7 +24,8 @@ reference) or (``"bounded"``, the default) every cell up to L = 32 rss x 8 beari
 and beyond that representative cells - a lattice of every g-th rss cell, g cells about
 0.7 sigma_rss wide, with Gregory end corrections, and 6 Gauss-Legendre bearing cells - at
 most 67 x 6 whatever K. H(Z) and E[H(Z | R)] are summed by the same rule, so I stays the
-information of the K-bit measurements (measured within 5e-4 nat of exact enumeration,
+information of the K-bit measurements (measured at K = 1-8 within 1.4e-4 nat of the
+every-cell sum and, for one symbol, 1.2e-4 nat of exact enumeration,
 ``benchmarks/accuracy_information.py``); the conditioning symbols are drawn and weighed
 cell by cell at K bits, at O(1) cost each.
 """
