@@ -42,8 +42,14 @@ def gaussian_entropy(cov: np.ndarray) -> np.ndarray:
 def fisher_information(model: SeekerModel, r: np.ndarray, poses: np.ndarray) -> np.ndarray:
     """Fisher information of each quantized measurement about r: ``(M, 3, 3)``.
 
-    Derivatives of the outcome probabilities by central differences (steps 1e-3 units in x, y
-    and 1e-5 relative in alpha).
+    The outcome probabilities factor (eq. 21): a detection in rss cell a and bearing cell b
+    has P_ab = Pr_a Pb_b, no detection P_0 = 1 - Sr Sb (Sr, Sb the sums over cells). So the sum
+    of dP dP^T / P over the L^2 detections splits into sums over L cells,
+
+        Sb Jr + Sr Jb + dSr dSb^T + dSb dSr^T,   Jr = sum_a dPr_a dPr_a^T / Pr_a (Jb alike),
+
+    plus dP_0 dP_0^T / P_0: O(L) per pose instead of O(L^2) (65,537 outcomes at K = 8).
+    Derivatives by central differences (steps 1e-3 units in x, y and 1e-5 relative in alpha).
     """
     poses = np.atleast_2d(np.asarray(poses, dtype=float))
     r = np.asarray(r, dtype=float)
@@ -52,12 +58,30 @@ def fisher_information(model: SeekerModel, r: np.ndarray, poses: np.ndarray) -> 
     for k in range(3):
         Rs[1 + 2 * k, k] += steps[k]
         Rs[2 + 2 * k, k] -= steps[k]
-    P = model.outcome_probs(Rs, poses)  # (M, 7, O)
-    p0 = P[:, 0]
-    dP = np.stack([(P[:, 1 + 2 * k] - P[:, 2 + 2 * k]) / (2 * steps[k]) for k in range(3)], -1)
-    ok = p0 > 1e-14
-    inv = np.where(ok, 1.0 / np.where(ok, p0, 1.0), 0.0)
-    return np.einsum("mo,moi,moj->mij", inv, dP, dP)
+    Pr, Pb = model.cell_probs(Rs, poses)  # (M, 7, L) each
+    P0 = np.clip(1.0 - Pr.sum(-1) * Pb.sum(-1), 0.0, 1.0)  # (M, 7)
+
+    def d(A: np.ndarray) -> np.ndarray:  # central differences over r: (M, 7, ...) -> (M, ..., 3)
+        return np.stack(
+            [(A[:, 1 + 2 * k] - A[:, 2 + 2 * k]) / (2 * steps[k]) for k in range(3)], -1
+        )
+
+    def J(p: np.ndarray, dp: np.ndarray) -> np.ndarray:  # sum_c dp_c dp_c^T / p_c, (M, 3, 3)
+        ok = p > 1e-14
+        return np.einsum("mc,mci,mcj->mij", np.where(ok, 1.0 / np.where(ok, p, 1.0), 0.0), dp, dp)
+
+    pr, pb, dpr, dpb = Pr[:, 0], Pb[:, 0], d(Pr), d(Pb)
+    Sr, Sb = pr.sum(-1)[:, None, None], pb.sum(-1)[:, None, None]
+    dSr, dSb = dpr.sum(1), dpb.sum(1)  # (M, 3)
+    cross = np.einsum("mi,mj->mij", dSr, dSb)
+    p0, dp0 = P0[:, 0], d(P0)
+    return (
+        Sb * J(pr, dpr)
+        + Sr * J(pb, dpb)
+        + cross
+        + cross.transpose(0, 2, 1)
+        + J(p0[:, None], dp0[:, None])
+    )
 
 
 def crb_sqrt(J: np.ndarray) -> np.ndarray:
