@@ -1,6 +1,7 @@
 """Issue 12 figures from finished ``lmswarm montecarlo`` output folders (nothing is re-run).
 
     python benchmarks/bench_issue12.py DIR [DIR ...]
+    python benchmarks/bench_issue12.py --scenario scenarios/S.toml DIR   # with the oracle bound
 
 For each folder (its ``runs/run_*.npz``) prints:
 
@@ -16,6 +17,13 @@ For each folder (its ``runs/run_*.npz``) prints:
 * reference (runs made with ``filter.reference = "grid"``): the grid posterior's error and
   the filters' excess |m_filter - m_grid| (RMS over agents), median and max, in units and in
   posterior sd.
+
+With ``--scenario`` (the folders' scenario), a floor on the settle step (:func:`oracle`): an
+oracle that knows the emitter flies every agent at it (turning at the full rate, then
+straight) from the run's own starts and yaws; its first step within range_max and the field
+of view (no search can be earlier), its first detection under the run's own world noise
+streams, and that plus the steps the run needed from its own first detection to settle (what
+the estimator and planner needed once there was something to estimate).
 """
 
 from __future__ import annotations
@@ -26,8 +34,12 @@ from pathlib import Path
 
 import numpy as np
 
+from lmswarm.angles import wrap
+from lmswarm.config import Scenario, load_scenario
+from lmswarm.dynamics import step
 from lmswarm.metrics import ellipse_covers, hpd_covers
 from lmswarm.stats import time_to_localize
+from lmswarm.world import World
 
 
 def settle_step(rmse: np.ndarray, level: float = 20.0) -> int:
@@ -35,6 +47,51 @@ def settle_step(rmse: np.ndarray, level: float = 20.0) -> int:
     :func:`lmswarm.stats.time_to_localize` with ``inf`` read as K + 1."""
     t = float(time_to_localize(rmse, level))
     return int(t) if np.isfinite(t) else len(rmse)
+
+
+def oracle(sc: Scenario, run: int, seed: int = 0) -> tuple[int, int]:
+    """The oracle's first step in reach (range_max and FOV) and first detection, run ``run``.
+
+    Every agent turns towards the emitter at the full rate, then flies straight at it (the
+    shortest way into a far disk for a turn-limited agent); K + 1 when never.
+    """
+    world = World(sc, seed, run)
+    s, r = world.initial_states(), world.r
+    reach = detect = sc.scenario.n_steps + 1
+    for k in range(1, sc.scenario.n_steps + 1):
+        err = wrap(np.arctan2(r[1] - s[:, 1], r[0] - s[:, 0]) - s[:, 2])
+        w = sc.dynamics.omega * sc.dynamics.dt
+        s = step(s, np.where(err > w / 2, 2, np.where(err < -w / 2, 1, 0)), sc.dynamics)
+        dx, dy = r[0] - s[:, 0], r[1] - s[:, 1]
+        bear = np.abs(wrap(np.arctan2(dy, dx) - s[:, 2]))
+        if np.any((np.hypot(dx, dy) < sc.seeker.range_max) & (bear <= world.model.fov)):
+            reach = min(reach, k)
+        if any(world.measure(i, k, s[i]).detected for i in range(len(s))):
+            return reach, k
+    return reach, detect
+
+
+def first_detection(outcomes: np.ndarray, no_det: int) -> int:
+    """First tick any agent detected, from ``outcomes : (K+1, n)`` (K + 1 if none)."""
+    det = np.flatnonzero(np.any((outcomes >= 0) & (outcomes != no_det), axis=1))
+    return int(det[0]) if det.size else len(outcomes)
+
+
+def bound_figures(folder: Path, sc: Scenario) -> dict:
+    """The oracle floor of the settle step beside the folder's runs (module docstring)."""
+    no_det = World(sc, 0).model.NO_DET
+    rows = []
+    for p in sorted((folder / "runs").glob("run_*.npz")):
+        with np.load(p) as d:
+            rmse, outcomes, seed, run = d["rmse"], d["outcomes"], int(d["seed"]), int(d["run"])
+        reach, det = oracle(sc, run, seed)
+        settle, first = settle_step(rmse), first_detection(outcomes, no_det)
+        post = max(settle - first, 0)
+        rows.append((reach, det, first, settle, post, det + post))
+    R = np.array(rows)
+    names = ("oracle_reach", "oracle_detect", "run_detect", "run_settle", "post", "floor")
+    stats = {"median": np.median, "max": np.max, "min": np.min}
+    return {f"{n}_{m}": float(f(R[:, j])) for j, n in enumerate(names) for m, f in stats.items()}
 
 
 def folder_figures(folder: Path) -> dict:
@@ -98,9 +155,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("folders", nargs="+", type=Path)
     ap.add_argument("--json", action="store_true", help="print the figures as JSON")
+    ap.add_argument("--scenario", type=Path, help="the folders' scenario: print the oracle floor")
     a = ap.parse_args()
     for f in a.folders:
         s = folder_figures(f)
+        if a.scenario is not None:
+            s.update(bound_figures(f, load_scenario(a.scenario)))
         if a.json:
             print(json.dumps({"folder": str(f), **s}))
             continue
@@ -113,6 +173,17 @@ def main() -> None:
             f"HPD {s['cover_hpd']:.3f} | floored {s['floored']}, re-seeds {s['recoveries']} "
             f"in {s['runs_recovered']} runs"
         )
+        if a.scenario is not None:
+            print(
+                "  oracle (median, max over runs): in reach at "
+                f"{s['oracle_reach_median']:.0f}, {s['oracle_reach_max']:.0f}; first detection "
+                f"{s['oracle_detect_median']:.0f}, {s['oracle_detect_max']:.0f} (the runs': "
+                f"{s['run_detect_median']:.0f}, {s['run_detect_max']:.0f}); from it to settle "
+                f"{s['post_median']:.0f}, {s['post_max']:.0f} (min {s['post_min']:.0f}); floor "
+                "of the settle "
+                f"step {s['floor_median']:.0f}, {s['floor_max']:.0f} (the runs': "
+                f"{s['run_settle_median']:.0f}, {s['run_settle_max']:.0f})"
+            )
         if "ref_runs" in s:
             print(
                 f"  reference on {s['ref_runs']} runs: filter RMSE median "

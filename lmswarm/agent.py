@@ -291,7 +291,7 @@ class AgentCore:
         A, states = candidate_plans(self.s, p.horizon, dyn)
         fixed = self._fixed_poses()
         c, values = best_response(objective, fixed, A, states)
-        if p.search == "detection" and p.method == "proposed" and values.max() <= p.tie_tol:
+        if p.search != "none" and p.method == "proposed" and values.max() <= p.tie_tol:
             # no plan reaches the belief within T steps: search over a longer horizon
             cs = self._plan_search(A)
             if cs is not None:
@@ -315,7 +315,8 @@ class AgentCore:
         p = self.sc.planner
         X, W = self._belief_for_planning()
         fixed = self._fixed_poses(p.search_steps, count=False)  # counted by the plan already
-        return plan_search(self.model, X, W, self.s, A, fixed, p.search_steps, self.sc.dynamics)
+        args = (self.model, X, W, self.s, A, fixed, p.search_steps, self.sc.dynamics)
+        return plan_search(*args, objective=p.search)
 
     def _fixed_poses(self, steps: int | None = None, count: bool = True) -> np.ndarray:
         """Poses of the plans this agent plans given this tick (eq. 14): the schedule's

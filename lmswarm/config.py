@@ -157,7 +157,7 @@ class FilterConfig:
 
 METHODS = ("proposed", "random", "iekf", "coverage")
 COORDINATION = ("sequential", "independent", "joint", "jacobi", "colored")  # lmswarm.coordination
-SEARCHES = ("detection", "none")  # planner.search: when no plan carries information
+SEARCHES = ("detection", "soonest", "none")  # planner.search: when no plan carries information
 ESTIMATORS = ("rb", "exact")
 
 
@@ -173,7 +173,7 @@ class PlannerConfig:
     plan_particles: int = 200  # particles subsampled from the belief for planning
     joint_max_candidates: int = 20_000
     tie_tol: float = 1e-3  # nats; plans this close to the best tie, broken towards the estimate
-    search: str = "detection"  # all plans ~0 nats: "detection" searches, "none" ties to the mean
+    search: str = "detection"  # all plans ~0 nats: "detection"/"soonest" search, "none" ties
     search_steps: int = 20  # macro-action length of the search objective, steps
 
     def __post_init__(self) -> None:

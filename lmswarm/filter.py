@@ -22,8 +22,10 @@ predictive before it is fused: a measurement is *contradicting* when its predict
 probability P_pred(p_pred(O) <= p_pred(o)) is below ``recovery_p`` (a floored-for-all
 measurement always is). A contradicted batch re-seeds the cloud: candidates are drawn from a
 defensive mixture q of kernels around the particles at widening scales (1, 4, 16, 64 times the
-move scale) and the uniform prior, weighted by prior * p(full history) / q (importance
-sampling, so the target is still the exact posterior), then resampled and moved. Counters:
+move scale), the uniform prior and, for each contradicting detection, its range band (the
+ground within range_max its rss cell allows, eqs. 4, 5, 8), weighted by prior * p(full
+history) / q (importance sampling, so the target is still the exact posterior), then
+resampled and moved. Counters:
 ``n_floored`` measurements floored for every particle, ``n_recoveries`` re-seeds,
 ``n_unresolved`` re-seeds after which a measurement still contradicted the cloud.
 """
@@ -43,6 +45,8 @@ from lmswarm.seeker import SeekerModel
 _RESEED_SCALES = (1.0, 4.0, 16.0, 64.0)  # re-seeding kernels, in units of the move scale h
 _RESEED_PRIOR = 0.05  # share of the re-seeding candidates drawn from the prior (defensive)
 _RESEED_ROUNDS = 6  # population Monte Carlo rounds at most per re-seed
+_RESEED_ANCHORS = 4  # contradicting detections at most whose range bands seed candidates
+_RESEED_BAND = 4  # candidates from each detection's range band, in units of N
 
 
 class ParticleFilter:
@@ -180,7 +184,7 @@ class ParticleFilter:
             self.ll = self.ll + ll_new
             self._poses = np.concatenate([self._poses, poses])
             self._outcomes = np.concatenate([self._outcomes, outcomes])
-            self._reseed()
+            self._reseed(self._anchors(poses[bad], outcomes[bad]))
             self.n_recoveries += 1
             if np.any(self.predictive_tail(poses[bad], outcomes[bad]) < self.cfg.recovery_p):
                 self.n_unresolved += 1
@@ -216,21 +220,80 @@ class ParticleFilter:
         p_obs = np.take_along_axis(P, np.asarray(outcomes)[:, None], axis=1)
         return np.sum(P * (p_obs * (1.0 + 1e-9) >= P), axis=1)
 
-    def _reseed(self) -> None:
+    def _anchors(self, poses: np.ndarray, outcomes: np.ndarray) -> np.ndarray:
+        """The contradicting *detections* of a batch as rows ``(D, 4)``: x, y of the pose and
+        the band [m_lo, m_hi] of mean rss their rss cell allows (the cell widened by 3 sigma_rss,
+        eq. 4). None under the ``noise`` reading (a detection from anywhere, eq. 8)."""
+        if self.model.cfg.beyond_range != "silent":
+            return np.empty((0, 4))
+        det = outcomes != self.model.NO_DET
+        e, w = self.model.rss_edges, 3.0 * self.model.cfg.sigma_rss
+        a = outcomes[det] // self.model.L
+        band = np.column_stack([np.maximum(e[a] - w, 0.0), e[a + 1] + w])
+        return np.column_stack([poses[det, :2], band])[:_RESEED_ANCHORS]
+
+    def _band_alpha(self, anchor: np.ndarray) -> float:
+        """The largest log alpha at which the anchor's band is reachable: m(0) = mu log10(1 +
+        range_max / alpha) >= m_lo (eq. 4 next to the emitter)."""
+        mu, R = self.model.cfg.mu, self.model.cfg.range_max
+        g = 10.0 ** (anchor[2] / mu) - 1.0
+        return self._la[1] if g <= 0 else min(self._la[1], math.log(R / g))
+
+    def _range_band(self, anchor: np.ndarray, n: int) -> np.ndarray:
+        """``n`` candidates ``(n, 3)`` in u-space from the range band of a detection: log alpha
+        uniform where the band is reachable (:meth:`_band_alpha`), mean rss m uniform on the
+        band cut at m(0), the distance range_max - alpha (10^(m / mu) - 1) it means (eqs. 4,
+        5), the direction uniform (the bearing noise of eq. 7 is too wide to trust)."""
+        mu, R = self.model.cfg.mu, self.model.cfg.range_max
+        la = self.rng.uniform(self._la[0], self._band_alpha(anchor), n)
+        al = np.exp(la)
+        top = np.minimum(anchor[3], mu * np.log10(1.0 + R / al))
+        m = anchor[2] + (top - anchor[2]) * self.rng.random(n)
+        d = R - al * (10.0 ** (m / mu) - 1.0)
+        th = self.rng.uniform(-np.pi, np.pi, n)
+        return np.column_stack([anchor[0] + d * np.cos(th), anchor[1] + d * np.sin(th), la])
+
+    def _log_range_band(self, anchor: np.ndarray, C: np.ndarray) -> np.ndarray:
+        """log q of :meth:`_range_band` at ``C : (M, 3)`` (u-space): q(log alpha) q(m | alpha)
+        |dm/dd| / (2 pi d), with |dm/dd| = mu / (ln 10 (alpha + range_max - d)) (eq. 4)."""
+        mu, R = self.model.cfg.mu, self.model.cfg.range_max
+        la_hi = self._band_alpha(anchor)
+        al = np.exp(C[:, 2])
+        d = np.hypot(C[:, 0] - anchor[0], C[:, 1] - anchor[1])
+        top = np.minimum(anchor[3], mu * np.log10(1.0 + R / al))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            m = mu * np.log10(1.0 + np.maximum(R - d, 0.0) / al)
+            ok = (d < R) & (d > 0) & (m >= anchor[2]) & (m <= top) & (C[:, 2] <= la_hi)
+            log_q = (
+                -math.log(la_hi - self._la[0])
+                - np.log(top - anchor[2])
+                + math.log(mu / math.log(10.0))
+                - np.log(al + R - d)
+                - np.log(2 * np.pi * d)
+            )
+        return np.where(ok, log_q, -np.inf)
+
+    def _reseed(self, anchors: np.ndarray | None = None) -> None:
         """Replace the cloud by adaptive importance sampling from widened defensive mixtures.
 
-        Each round draws candidates from q(u) = (1 - c) / S sum_s (1/N) sum_n
-        N(u; u_n, (f_s h)^2 Sigma) + c prior(u) around the current particles u_n, with ``f_s``
-        in ``_RESEED_SCALES`` and c = ``_RESEED_PRIOR`` (N candidates per kernel scale, N S c /
-        (1 - c) from the prior), weights them w = prior * p(full history) / q (self-normalized
-        importance sampling: the target stays the exact posterior) and resamples N of them
-        (population Monte Carlo). Rounds repeat, up to ``_RESEED_ROUNDS``, until the
-        candidates' ESS reaches ``ess_threshold * N``; MH moves at the normal scale follow.
-        The smallest scale reproduces the cloud, the widest reaches a few hundred units when
-        the cloud is a few units wide.
+        Each round draws candidates from the mixture q(u) = sum_j c_j q_j(u) of: kernels
+        N(u; u_n, (f_s h)^2 Sigma) around the current particles u_n (N candidates for each
+        ``f_s`` in ``_RESEED_SCALES``), the uniform prior (a share ``_RESEED_PRIOR``), and for
+        each of the ``anchors : (D, 2)`` (the poses of the contradicting detections,
+        :meth:`_anchors`) the uniform density on the disk of radius range_max around it (N
+        candidates each), the only ground a detection leaves the emitter (eqs. 5, 8), which
+        the cloud may not reach at all (issue 12: a first detection after a cloud has
+        gathered where the swarm never flew). c_j is component j's share of the candidates.
+        Candidates are weighted w = prior * p(full history) / q (self-normalized importance
+        sampling: the target stays the exact posterior) and N of them resampled (population
+        Monte Carlo). Rounds repeat, up to ``_RESEED_ROUNDS``, until the candidates' ESS
+        reaches ``ess_threshold * N``; MH moves at the normal scale follow. The smallest scale
+        reproduces the cloud, the widest reaches a few hundred units when the cloud is a few
+        units wide.
         """
+        anchors = np.empty((0, 4)) if anchors is None else np.asarray(anchors).reshape(-1, 4)
         for _ in range(_RESEED_ROUNDS):
-            C, log_q = self._defensive_candidates()
+            C, log_q = self._defensive_candidates(anchors)
             llC = self.model.loglik(
                 self._from_u(C), self._poses, self._outcomes, self.cfg.lik_floor
             )
@@ -243,7 +306,7 @@ class ParticleFilter:
                 break
         self._resample_move(np.zeros(self.N), 1.0, self._poses[:0], self._outcomes[:0])
 
-    def _defensive_candidates(self) -> tuple[np.ndarray, np.ndarray]:
+    def _defensive_candidates(self, anchors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Candidates ``C : (M, 3)`` in u-space from the mixture q of :meth:`_reseed`, log q(C)."""
         N, rng, a = self.N, self.rng, self.area
         U = self._to_u(self.X)
@@ -258,9 +321,10 @@ class ParticleFilter:
                 rng.uniform(*self._la, n_prior),
             ]
         )
-        C = np.concatenate([*kern, prior_u])
+        bands = [self._range_band(c, _RESEED_BAND * N) for c in anchors]
+        C = np.concatenate([*kern, prior_u, *bands])
         C = C[self._in_support(C)]
-        log_prior = -math.log((2 * a) ** 2 * (self._la[1] - self._la[0]))
+        log_la = -math.log(self._la[1] - self._la[0])
         Z = (C[:, None, :] - U[None, :, :]) @ np.linalg.inv(Lc).T  # (M, N, 3) whitened
         d2 = np.einsum("mnk,mnk->mn", Z, Z)
         log_det = float(np.log(np.diag(Lc)).sum()) + 1.5 * math.log(2 * math.pi)
@@ -271,11 +335,10 @@ class ParticleFilter:
             - math.log(N)
             for f in _RESEED_SCALES
         ]
-        log_q = logsumexp(
-            np.column_stack([*comp, np.full(len(C), log_prior)]),
-            axis=1,
-            b=np.array([(1.0 - _RESEED_PRIOR) / S] * S + [_RESEED_PRIOR]),
-        )
+        comp.append(np.full(len(C), log_la - math.log((2 * a) ** 2)))  # the uniform prior
+        comp += [self._log_range_band(c, C) for c in anchors]
+        counts = np.array([N] * S + [n_prior] + [_RESEED_BAND * N] * len(anchors), dtype=float)
+        log_q = logsumexp(np.column_stack(comp), axis=1, b=counts / counts.sum())
         return C, log_q
 
     def _bisect(self, ll_new: np.ndarray, hi: float, thr: float) -> float:

@@ -14,6 +14,17 @@ with pd(r, pose) = P(detection | r) of the seeker (eq. 8: sum of the rss cells t
 the bearing cells), measurements independent given r. Non-detections already fused have
 pushed W off the ground the swarm has covered, so the swarm spreads over unexplored prior
 mass. Positions after a macro-action leaves the area are not counted.
+
+``soonest`` (``planner.search = "soonest"``) values *when* the detection comes, not only
+whether it comes within H steps: the swarm's expected number of steps of the horizon spent
+after its first detection, the candidate's share of it, per step of the horizon,
+
+    V_c = (1/H) sum_{t=1..H} sum_n W_n Q_{n,t} (1 - prod_{t' <= t in c} (1 - pd(r_n, t')))
+
+with Q_{n,t} = prod_{f in fixed, t_f <= t} (1 - pd(r_n, f)) the fixed plans' no-detection
+probability up to the same step: maximizing it minimizes the expected time to the first
+detection (truncated at H), so an agent takes the nearer unexplored mass first and the
+far mass its peers reach sooner is left to them.
 """
 
 from __future__ import annotations
@@ -75,6 +86,34 @@ def detection_value(
     return (1.0 - miss) @ (W * np.exp(log_q))
 
 
+def detection_time_value(
+    model: SeekerModel,
+    X: np.ndarray,
+    W: np.ndarray,
+    fixed: np.ndarray,
+    poses: np.ndarray,
+    mask: np.ndarray,
+    steps: int,
+) -> np.ndarray:
+    """V_c of ``soonest`` (module docstring) for ``poses : (C, H, 3)``, ``mask : (C, H)``.
+
+    ``fixed : (F S, 3)`` the earlier agents' plans, ``steps`` = S <= H poses each in time
+    order (none of them after step S).
+    """
+    C, H, _ = poses.shape
+    fixed = np.asarray(fixed, dtype=float).reshape(-1, 3)
+    log_q = np.zeros((H, len(X)))  # log Q_{n,t}
+    if fixed.shape[0]:
+        S = min(steps, H)
+        pf = detection_probability(model, X, fixed).reshape(-1, steps, len(X))[:, :S]
+        log_q[:S] = np.cumsum(np.log1p(-np.minimum(pf, 1 - 1e-12)).sum(0), axis=0)
+        log_q[S:] = log_q[S - 1]
+    pd = detection_probability(model, X, poses.reshape(-1, 3)).reshape(C, H, -1)
+    pd = np.where(mask[..., None], np.minimum(pd, 1 - 1e-12), 0.0)
+    miss = np.exp(np.cumsum(np.log1p(-pd), axis=1))  # (C, H, N): none by step t
+    return np.einsum("ctn,tn->c", 1.0 - miss, W * np.exp(log_q)) / H
+
+
 def plan_search(
     model: SeekerModel,
     X: np.ndarray,
@@ -85,10 +124,12 @@ def plan_search(
     H: int,
     cfg: DynamicsConfig,
     tol: float = 1e-6,
+    objective: str = "detection",
 ) -> int | None:
     """Index into the safe T-step candidates ``A : (C, T)`` whose macro-action from ``s``
-    best raises the chance of a first detection; None when no macro-action reaches any
-    mass (value below ``tol``) or none starts with a safe plan.
+    best raises the chance of a first detection (``objective`` "detection") or brings it
+    soonest ("soonest"); None when no macro-action reaches any mass (value below ``tol``)
+    or none starts with a safe plan. ``fixed`` holds H poses per earlier agent.
     """
     T = A.shape[1]
     M, states, mask = macro_plans(s, max(H, T), cfg)
@@ -98,6 +139,7 @@ def plan_search(
     ok = idx >= 0
     if not ok.any():
         return None
-    v = detection_value(model, X, W, fixed, states[ok][..., :3], mask[ok])
+    args = (model, X, W, fixed, states[ok][..., :3], mask[ok])
+    v = detection_value(*args) if objective == "detection" else detection_time_value(*args, H)
     best = int(np.argmax(v))
     return int(idx[ok][best]) if v[best] > tol else None

@@ -227,6 +227,53 @@ def test_contradicted_cloud_is_reseeded_onto_the_posterior():
     assert np.all(np.sqrt(np.diag(pf.cov())) < 2 * sd)
 
 
+_LOSSY = Path(__file__).parent / "data" / "lossy30_w4_run0_agent0.npz"
+
+
+def test_first_detection_beyond_the_cloud_is_resolved():
+    """Regression (``lmswarm simulate --netem lossy-30 --window 4``, seed 0, agent 0, tick 32).
+
+    The agent's first detection, from 589 units, came after its non-detections had moved the
+    whole cloud more than 1000 units away: floored for every particle. The re-seed's kernels
+    around the cloud and its 5% prior share found no candidate in the thin crescent the
+    detection leaves, so the re-seed ended where it began (``unresolved``) until the next
+    detections. Candidates from the detection's range band find it: after the replay no
+    particle is beyond range_max of that pose and the detection is no longer contradicted.
+    """
+    d = np.load(_LOSSY)
+    sc = Scenario()
+    rng = streams.generator(0, 0, streams.AGENT, 0, streams.FILTER)
+    sk = _model(sc)
+    pf = ParticleFilter(sk, sc.filter, sc.prior, sc.dynamics.area, rng)
+    cut = np.cumsum(d["sizes"])[:-1]
+    for P, O in zip(np.split(d["poses"], cut), np.split(d["outcomes"], cut), strict=True):
+        pf.update(P, O.astype(np.int64))
+    last, o = d["poses"][-1:], d["outcomes"][-1:].astype(np.int64)
+    assert o[0] != sk.NO_DET
+    assert pf.health() == {"floored": 1, "recoveries": 1, "unresolved": 0}
+    assert np.hypot(*(pf.X[:, :2] - last[0, :2]).T).max() < sc.seeker.range_max
+    assert pf.predictive_tail(last, o)[0] > sc.filter.recovery_p
+
+
+@pytest.mark.parametrize("cell", [3, 5 * 16 + 3, 15 * 16])
+def test_range_band_density_is_its_samplers(cell):
+    """The re-seed's range-band proposal: its density integrates, over a box, to the share of
+    its draws that fall in the box (so the importance weights prior * lik / q are exact)."""
+    sc = Scenario()
+    pf = ParticleFilter(_model(sc), sc.filter, sc.prior, 5000.0, np.random.default_rng(0))
+    anchor = pf._anchors(np.zeros((1, 3)), np.array([cell]))[0]
+    S = pf._range_band(anchor, 400_000)
+    lo, hi = np.array([100.0, -50.0]), np.array([300.0, 150.0])
+    share = np.mean(np.all((S[:, :2] > lo) & (S[:, :2] < hi), axis=1))
+    h, n_la = 2.0, 40
+    xs, ys = (np.arange(lo[i], hi[i], h) + h / 2 for i in range(2))
+    e = np.linspace(*pf._la, n_la + 1)
+    G = np.array(np.meshgrid(xs, ys, (e[:-1] + e[1:]) / 2, indexing="ij")).reshape(3, -1).T
+    mass = np.exp(pf._log_range_band(anchor, G)).sum() * h * h * (e[1] - e[0])
+    assert share > 0.005 or cell == 3  # cell 3: the band lies beyond the box
+    assert mass == pytest.approx(share, abs=4e-3 + 0.03 * share)
+
+
 def _zoom_grid_posterior(sk, poses, o, r, half=80.0, n=65, na=16):
     """Posterior mean and sd of (x, y) on a grid of +-half units around ``r`` (all its mass)."""
     xs = np.linspace(r[0] - half, r[0] + half, n)

@@ -7,7 +7,13 @@ import numpy as np
 from lmswarm.config import Scenario
 from lmswarm.dynamics import inside
 from lmswarm.planner import candidate_plans
-from lmswarm.search import detection_probability, detection_value, macro_plans, plan_search
+from lmswarm.search import (
+    detection_probability,
+    detection_time_value,
+    detection_value,
+    macro_plans,
+    plan_search,
+)
 from lmswarm.seeker import SeekerModel
 
 SC = Scenario()
@@ -78,3 +84,44 @@ def test_search_gives_up_when_no_macro_action_reaches_any_mass():
     s = np.array([-900.0, -900.0, np.pi, 200.0])
     A, _ = candidate_plans(s, 3, DYN)
     assert plan_search(MODEL, X, np.ones(1), s, A, np.empty((0, 3)), 5, DYN) is None
+
+
+def test_detection_time_value_closed_form():
+    """One particle, a 2-step candidate and one 2-step fixed plan: V = (1/2) sum_t Q_t (1 - M_t)
+    with Q_t, M_t the fixed plan's and the candidate's no-detection probabilities to step t."""
+    X = np.array([[100.0, 0.0, 22.3]])
+    cand = np.array([[[0.0, 0.0, 0.0], [30.0, 0.0, 0.0]]])
+    fixed = np.array([[400.0, 300.0, np.pi], [380.0, 280.0, np.pi]])
+    p = detection_probability(MODEL, X, cand[0])[:, 0]
+    f = detection_probability(MODEL, X, fixed)[:, 0]
+    Q = np.cumprod(1 - f)
+    M = np.cumprod(1 - p)
+    v = detection_time_value(MODEL, X, np.ones(1), fixed, cand, np.ones((1, 2), dtype=bool), 2)
+    np.testing.assert_allclose(v, 0.5 * np.sum(Q * (1 - M)), rtol=1e-6)
+    # with a single step it is the detection value
+    one = detection_time_value(
+        MODEL, X, np.ones(1), fixed[:1], cand[:, :1], np.ones((1, 1), bool), 1
+    )
+    np.testing.assert_allclose(
+        one, detection_value(MODEL, X, np.ones(1), fixed[:1], cand[:, :1], np.ones((1, 1), bool))
+    )
+
+
+def test_soonest_takes_the_nearer_mass_detection_the_larger():
+    """Mass 40% 650 units west and 60% 1000 units east of an agent heading north: within 20
+    steps both are in reach, so "detection" turns east (more mass), "soonest" west (the
+    expected first detection is earlier there)."""
+    rng = np.random.default_rng(1)
+    n = 200
+    west = np.arange(n) < 0.4 * n
+    cx = np.where(west, -650.0, 1000.0)
+    X = np.column_stack([cx + rng.normal(0, 30, n), rng.normal(0, 30, n), np.full(n, 22.3)])
+    W = np.full(n, 1.0 / n)
+    s = np.array([0.0, -200.0, np.pi / 2, 200.0])
+    dyn = Scenario().replace(dynamics={"area": 1500.0}).dynamics
+    A, _ = candidate_plans(s, 3, dyn)
+    none = np.empty((0, 3))
+    c_det = plan_search(MODEL, X, W, s, A, none, 20, dyn)
+    c_soon = plan_search(MODEL, X, W, s, A, none, 20, dyn, objective="soonest")
+    assert _heading(A[c_det], s) < np.pi / 2  # right turn: east
+    assert _heading(A[c_soon], s) > np.pi / 2  # left turn: west
