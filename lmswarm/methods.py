@@ -251,7 +251,7 @@ def _plan_information(c: Context, objective: Objective) -> Plan:
     A, states = candidate_plans(c.s, p.horizon, dyn)
     fixed = c.fixed_poses()
     best, values = best_response(objective, fixed, A, states)
-    if p.search == "detection" and c.method.search and values.max() <= p.tie_tol:
+    if p.search != "none" and c.method.search and values.max() <= p.tie_tol:
         # no plan reaches the belief within T steps: search over a longer horizon
         cs = _plan_search(c, A)
         if cs is not None:
@@ -273,7 +273,8 @@ def _plan_search(c: Context, A: np.ndarray) -> int | None:
     p = c.sc.planner
     X, W = c.planning_cloud()
     fixed = c.fixed_poses(p.search_steps, count=False)  # counted by the plan already
-    return plan_search(c.model, X, W, c.s, A, fixed, p.search_steps, c.sc.dynamics)
+    args = (c.model, X, W, c.s, A, fixed, p.search_steps, c.sc.dynamics)
+    return plan_search(*args, objective=p.search)
 
 
 # -- the built-in methods, in Table 2's order (the paper's values: 100 runs, end of run) -----
