@@ -35,6 +35,7 @@ import time
 import numpy as np
 
 from lmswarm.config import ConfigError, Scenario
+from lmswarm.coordination import interaction_graph, scenario_radius
 from lmswarm.simulator import simulate
 from lmswarm.tasks import run_tasks
 
@@ -98,7 +99,16 @@ def quality_run(task: tuple[str, str, int, int, int, int, int]) -> dict:
         "entropy": float(r.entropy[-1].mean()),
         "plan_information": float(np.sum(r.counters["plan_information"])),
         "missed_plans": int(sum(r.counters["missed_plans"])),
+        # ticks whose interaction graph (from the run's states) joins every pair: a run with
+        # every tick complete is also the colored run of that seed, plan for plan
+        "complete_ticks": int(sum(complete_graph(r.states[k], sc) for k in range(steps))),
     }
+
+
+def complete_graph(states: np.ndarray, sc: Scenario) -> bool:
+    """Whether every pair of agents at ``states`` (n, 4) interacts (coordination.py)."""
+    adj = interaction_graph(states[:, :2], scenario_radius(sc))
+    return bool(adj.sum() == adj.shape[0] * (adj.shape[0] - 1))
 
 
 def quality(a: argparse.Namespace) -> None:
@@ -127,7 +137,7 @@ def quality(a: argparse.Namespace) -> None:
     summarize(rows)
 
 
-KEYS = ("rmse", "entropy", "plan_information", "missed_plans")
+KEYS = ("rmse", "entropy", "plan_information", "missed_plans", "complete_ticks")
 
 
 def _mean_se(v: np.ndarray) -> tuple[float, float]:
@@ -148,9 +158,13 @@ def summarize(rows: list[dict]) -> None:
         ref = groups.get((n, netem, "sequential"), {})
         common = sorted(set(g) & set(ref))
         for key in KEYS:
-            out[f"{key}_mean"], out[f"{key}_se"] = _mean_se(np.array([r[key] for r in g.values()]))
+            v = np.array([r.get(key, np.nan) for r in g.values()], dtype=float)
+            out[f"{key}_mean"], out[f"{key}_se"] = _mean_se(v)
+            out[f"{key}_median"] = round(float(np.median(v)), 3)
             if mode != "sequential" and len(common) > 1:
-                d = np.array([g[i][key] - ref[i][key] for i in common], dtype=float)
+                d = np.array(
+                    [g[i].get(key, np.nan) - ref[i].get(key, np.nan) for i in common], dtype=float
+                )
                 out[f"{key}_minus_seq"], out[f"{key}_minus_seq_se"] = _mean_se(d)
         print(json.dumps(out), flush=True)
 

@@ -1,4 +1,5 @@
-"""Tick time of the real swarm over Zenoh against its planning time, per number of agents.
+"""Tick time of the real swarm over Zenoh against its planning time, per coordination mode and
+number of agents.
 
 For each N: the world and N agent processes on 127.0.0.1, wired as ``lmswarm swarm`` wires
 them (each agent listens on its own port and connects to the world and to every agent before
@@ -6,15 +7,21 @@ it), barrier pacing, perfect links, plus an observer session connected to the wo
 timestamps the arrivals of ``lmswarm/<swarm>/tick``. The run is started by hand rather than
 through ``lmswarm swarm`` because the launcher picks the world's port itself and does not
 print it. Tick k lasts from the arrival of tick k to that of tick k + 1 (k < K: the planning
-ticks). With sequential coordination a tick's planning path is the SUM of the agents'
-decision times (each plans after the ones before it), read from ``result.npz``
-``decision_s`` (K, n); overhead = median tick - median per-tick sum. The filter updates are on
-that path too (``fuse_s``): comm_overhead = median over ticks of (tick - the agents' fusion and
-planning in order - the end-of-tick fusions, run in parallel on the cores), i.e. Zenoh, codec,
-netem, the seeker queries, reporting and process scheduling.
+ticks). A tick runs in coordination rounds (``--coordination``, :mod:`lmswarm.coordination`;
+the schedules recomputed from the run's states, :func:`agents.timeline.run_schedules`): the
+planning on its critical path is the sum over rounds of the decision time of the agent that
+ends the round (:func:`agents.timeline.path_parts`; sequential: the SUM of the agents'
+decision times, jacobi: the slowest one), read from ``result.npz`` ``decision_s`` (K, n);
+overhead = median tick - median planning on the critical path. The filter updates are on that
+path too (``fuse_s``): comm_overhead = median over ticks of (tick - the critical agents'
+fusion and planning - the end-of-tick fusions, run in parallel on the cores), i.e. Zenoh,
+codec, netem, the seeker queries, reporting, the hops and process scheduling.
 
-Prints one JSON object per line: {"bench": "swarm_tick", "agents": N, "median_tick_ms": ...,
-"median_planning_ms": ..., "median_max_decision_ms": ..., "overhead_ms": ...}.
+Runs are interleaved: for each N, each repeat, each mode (and auth setting) in turn, so a load
+change on a shared machine hits the modes alike. Prints one JSON object per run:
+{"bench": "swarm_tick", "coordination": MODE, "agents": N, "median_tick_ms": ...,
+"planning_path_ms": ..., "rounds": ..., "round_ms": ..., "overhead_ms": ..., "path_ms": {...}}
+and at the end a markdown table of the medians over repeats per (mode, N).
 """
 
 from __future__ import annotations
@@ -34,8 +41,9 @@ import zenoh
 from agents import protocol as P
 from agents.commands import agent_cmd, loopback, world_cmd
 from agents.keys import write_key_file
-from agents.timeline import critical_path
+from agents.timeline import critical_path, path_parts, schedules_of
 from agents.zconf import make_config
+from lmswarm.config import COORDINATION, Scenario
 
 
 def _stop(procs: list[subprocess.Popen]) -> None:
@@ -58,11 +66,12 @@ def bench(
     timeout: float,
     method: str = "proposed",
     insecure: bool = False,
+    coordination: str = "sequential",
 ) -> dict:
     swarm = f"bench{n}"
     wiring = loopback(n)
     common = ["--agents", str(n), "--steps", str(steps), "--particles", str(particles)]
-    common += ["--seed", str(seed), "--method", method]
+    common += ["--seed", str(seed), "--method", method, "--coordination", coordination]
     arrivals: dict[int, float] = {}
     world_up = threading.Event()
 
@@ -114,7 +123,7 @@ def bench(
             with np.load(out / "result.npz") as z:
                 decision_s = z["decision_s"]  # (K, n)
                 fuse_s = z["fuse_s"][:steps]  # (K, n, 2): before planning, at tick end
-                tick_t, timeline = z["tick_t"], z["timeline"]
+                tick_t, timeline, states = z["tick_t"], z["timeline"], z["states"]
             summary = json.loads((out / "summary.json").read_text())
         finally:
             _stop(procs)
@@ -123,16 +132,21 @@ def bench(
         raise RuntimeError("the observer timed no tick")
     ticks = np.array([arrivals[k + 1] - arrivals[k] for k in timed])
     median_tick = float(np.median(ticks))
-    planning = float(np.median(decision_s.sum(axis=1)))
-    # the tick's compute on the critical path: every agent's fusion + planning in order, then
-    # the end-of-tick fusions, which run in parallel on the machine's cores
-    end = fuse_s[..., 1]
+    sc = Scenario().replace(scenario={"agents": n}, planner={"coordination": coordination})
+    schedules = schedules_of(sc, states[:steps])
+    parts = path_parts(tick_t, timeline, decision_s, fuse_s, schedules)  # ticks 0..K-2
+    planning = float(np.median(parts["planning_path"]))
+    # the tick's compute on the critical path: the critical agents' fusion + planning, round
+    # by round, then the end-of-tick fusions, which run in parallel on the machine's cores
+    end = fuse_s[: steps - 1, :, 1]
     cores = os.cpu_count() or 1
-    compute = (decision_s + fuse_s[..., 0]).sum(axis=1) + np.maximum(
-        end.max(axis=1), end.sum(axis=1) / cores
-    )
+    compute = parts["planning_path"] + parts["fusion_path"]
+    compute += np.maximum(end.max(axis=1), end.sum(axis=1) / cores)
+    comm = [ticks[q] - compute[k] for q, k in enumerate(timed) if k < steps - 1]
+    path = critical_path(tick_t, timeline, decision_s, fuse_s, schedules)
     return {
         "bench": "swarm_tick",
+        "coordination": coordination,
         "agents": n,
         "method": method,
         "authenticated": not insecure,
@@ -140,14 +154,41 @@ def bench(
         "particles": particles,
         "ticks_timed": len(ticks),
         "median_tick_ms": round(median_tick * 1e3, 2),
-        "median_planning_ms": round(planning * 1e3, 2),
+        "planning_path_ms": round(planning * 1e3, 2),
+        "rounds": path["rounds"],
+        "round_ms": path["round_mean"],
+        "median_planning_sum_ms": round(float(np.median(decision_s.sum(axis=1))) * 1e3, 2),
         "median_max_decision_ms": round(float(np.median(decision_s.max(axis=1))) * 1e3, 2),
         "overhead_ms": round((median_tick - planning) * 1e3, 2),
-        "median_fusion_ms": round(float(np.median(compute - decision_s.sum(axis=1))) * 1e3, 2),
-        "comm_overhead_ms": round(float(np.median(ticks - compute[timed])) * 1e3, 2),
+        "median_fusion_ms": round(float(np.median(compute - parts["planning_path"])) * 1e3, 2),
+        "comm_overhead_ms": round(float(np.median(comm)) * 1e3, 2),
         "wall_s": summary.get("wall_s"),
-        "path_ms": critical_path(tick_t, timeline, decision_s, fuse_s),
+        "path_ms": path,
     }
+
+
+def table(rows: list[dict]) -> str:
+    """Markdown table of the medians over repeats per (mode, N): tick, planning on the
+    critical path, rounds, time per round, overhead."""
+    groups: dict[tuple[str, int], list[dict]] = {}
+    for r in rows:
+        groups.setdefault((r["coordination"], r["agents"]), []).append(r)
+    out = [
+        "| mode | agents | runs | median tick (ms) | planning on the critical path (ms) "
+        "| rounds | ms per round | overhead (ms) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for (mode, n), g in groups.items():
+
+        def med(key: str, g: list[dict] = g) -> float:
+            return float(np.median([r[key] for r in g]))
+
+        out.append(
+            f"| {mode} | {n} | {len(g)} | {med('median_tick_ms'):.1f} "
+            f"| {med('planning_path_ms'):.1f} | {med('rounds'):g} | {med('round_ms'):.1f} "
+            f"| {med('overhead_ms'):.1f} |"
+        )
+    return "\n".join(out)
 
 
 def main() -> None:
@@ -170,14 +211,26 @@ def main() -> None:
         default="on",
         help="authenticated run (default), --insecure, or both interleaved (off, on per N)",
     )
-    ap.add_argument("--repeat", type=int, default=1, help="runs per (N, auth)")
+    ap.add_argument("--repeat", type=int, default=1, help="runs per (mode, N, auth)")
+    ap.add_argument(
+        "--coordination",
+        nargs="+",
+        choices=COORDINATION,
+        default=["sequential"],
+        metavar="MODE",
+        help="planner.coordination, one or several (interleaved per N and repeat)",
+    )
     a = ap.parse_args()
-    modes = {"on": [False], "off": [True], "both": [True, False]}[a.auth]
+    auths = {"on": [False], "off": [True], "both": [True, False]}[a.auth]
+    rows = []
     for n in a.agents:
         for _ in range(a.repeat):
-            for insecure in modes:
-                r = bench(n, a.steps, a.particles, a.seed, a.timeout, a.method, insecure)
-                print(json.dumps(r), flush=True)
+            for mode in a.coordination:
+                for insecure in auths:
+                    r = bench(n, a.steps, a.particles, a.seed, a.timeout, a.method, insecure, mode)
+                    rows.append(r)
+                    print(json.dumps(r), flush=True)
+    print(table(rows))
 
 
 if __name__ == "__main__":

@@ -212,11 +212,7 @@ class AgentCore:
             return coordination.schedule(mode, self.order)
         known = {j for j in self.order if j == self.id or j in self._last or j in self._initial}
         pos = {j: self._state_of(j)[:2] for j in known}
-        sc = self.sc
-        radius = coordination.interaction_radius(
-            sc.seeker.range_max, sc.dynamics.v, sc.dynamics.dt, sc.planner.horizon
-        )
-        return coordination.schedule(mode, self.order, pos, radius)
+        return coordination.tick_schedule(self.sc, self.order, pos)
 
     # -- estimates -----------------------------------------------------------------------------
     def estimate(self) -> tuple[np.ndarray, np.ndarray]:

@@ -345,9 +345,9 @@ def cmd_world(a: argparse.Namespace) -> int:
         if "finished_agents" in s:
             print(f"metrics over the agents that finished: {s['finished_agents']}")
         elif a.pace == "barrier" and n >= 2 and sc.scenario.n_steps >= 2:
-            from agents.timeline import critical_path, format_path
+            from agents.timeline import format_path, run_path
 
-            print(format_path(critical_path(res.tick_t, res.timeline, res.decision_s, res.fuse_s)))
+            print(format_path(run_path(res)))
     if a.out:
         print("wrote " + ", ".join(written))
     return code

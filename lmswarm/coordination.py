@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lmswarm.config import COORDINATION, DynamicsConfig
+from lmswarm.config import COORDINATION, DynamicsConfig, Scenario
 from lmswarm.dynamics import rollout
 from lmswarm.information import rb_information
 from lmswarm.seeker import SeekerModel
@@ -50,6 +50,12 @@ def interaction_radius(range_max: float, v: float, dt: float, T: int) -> float:
     regions holds belief mass.
     """
     return 2.0 * (float(range_max) + int(T) * float(v) * float(dt))
+
+
+def scenario_radius(sc: Scenario) -> float:
+    """The :func:`interaction_radius` of a scenario's seeker, dynamics and horizon."""
+    dyn = sc.dynamics
+    return interaction_radius(sc.seeker.range_max, dyn.v, dyn.dt, sc.planner.horizon)
 
 
 def interaction_graph(P: np.ndarray, radius: float) -> np.ndarray:
@@ -153,6 +159,18 @@ def schedule(
     np.fill_diagonal(adj, False)
     rounds = greedy_coloring(adj) if mode == "colored" else np.zeros(n, dtype=np.int64)
     return Schedule(mode, order, tuple(int(r) for r in rounds), adj)
+
+
+def tick_schedule(
+    sc: Scenario, order: Sequence[int], positions: Mapping[int, np.ndarray] | None = None
+) -> Schedule:
+    """The rounds of one tick of scenario ``sc`` (its ``planner.coordination`` and
+    :func:`scenario_radius`), from the agents' known ``positions`` (id -> (2,)); what the agent
+    core schedules after ``start_tick`` and what a run's analysis recomputes from its states."""
+    mode = sc.planner.coordination
+    if mode not in GEOMETRIC:
+        return schedule(mode, order)
+    return schedule(mode, order, positions, scenario_radius(sc))
 
 
 def swarm_information(
