@@ -326,7 +326,8 @@ class AgentCore:
         """
         T = self.sc.planner.horizon if steps is None else steps
         waits = self.waits_for()
-        poses = [np.empty((0, 3))]
+        S: list[np.ndarray] = []  # the peers' states (m, 4) and plans (m, T), rolled out at once
+        plans: list[tuple[int, ...]] = []
         for j in self.schedule.conditions_on(self.id):
             psi = self._current.get(j) if j in waits else None
             if psi is not None and psi.plan:
@@ -345,8 +346,11 @@ class AgentCore:
                 lag = self.k - last.tick if last is not None else 0
                 rest = last.plan[lag:] if (last is not None and mode == "shift") else ()
                 plan = (tuple(rest) + (0,) * T)[:T]
-            poses.append(rollout(s, np.array([plan]), self.sc.dynamics)[0, :, :3])
-        return np.concatenate(poses)
+            S.append(s)
+            plans.append(plan)
+        if not S:
+            return np.empty((0, 3))
+        return rollout(np.array(S), np.array(plans), self.sc.dynamics)[:, :, :3].reshape(-1, 3)
 
     def _state_of(self, j: int, psi: Psi | None = None) -> np.ndarray:
         """Agent j's state at this tick: its own, its packet's (``psi``, by default the newest

@@ -36,7 +36,8 @@ def step(s: np.ndarray, a: np.ndarray | int, cfg: DynamicsConfig) -> np.ndarray:
 
 
 def rollout(s: np.ndarray, A: np.ndarray, cfg: DynamicsConfig) -> np.ndarray:
-    """States reached by action sequences ``A : (C, T)`` from ``s : (4,)``: ``(C, T, 4)``."""
+    """States reached by action sequences ``A : (C, T)`` from ``s : (4,)`` (or each from its
+    own start, ``s : (C, 4)``): ``(C, T, 4)``."""
     A = np.atleast_2d(np.asarray(A, dtype=np.int64))
     C, T = A.shape
     out = np.empty((C, T, 4))
