@@ -171,7 +171,7 @@ def summarize(rows: list[dict]) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--agents", type=int, nargs="+", default=[4, 8, 16, 32])
+    ap.add_argument("--agents", type=int, nargs="+", default=[4, 8, 16, 32, 64])
     ap.add_argument(
         "--modes", nargs="+", default=["sequential", "jacobi", "colored", "independent"]
     )
