@@ -282,11 +282,7 @@ class AgentCore:
             return coordination.schedule(mode, self.order)
         known = {j for j in self.order if j == self.id or j in self._last or j in self._initial}
         pos = {j: self.state_of(j)[:2] for j in known}
-        sc = self.sc
-        radius = coordination.interaction_radius(
-            sc.seeker.range_max, sc.dynamics.v, sc.dynamics.dt, sc.planner.horizon
-        )
-        return coordination.schedule(mode, self.order, pos, radius)
+        return coordination.tick_schedule(self.sc, self.order, pos)
 
     # -- estimates -----------------------------------------------------------------------------
     def estimate(self) -> tuple[np.ndarray, np.ndarray]:
@@ -352,7 +348,8 @@ class AgentCore:
         """
         T = self.sc.planner.horizon if steps is None else steps
         waits = self.schedule.waits_for(self.id)
-        poses = [np.empty((0, 3))]
+        S: list[np.ndarray] = []  # the peers' states (m, 4) and plans (m, T), rolled out at once
+        plans: list[tuple[int, ...]] = []
         for j in self.schedule.conditions_on(self.id):
             psi = self._current.get(j) if j in waits else None
             if psi is not None and psi.plan:
@@ -371,8 +368,11 @@ class AgentCore:
                 lag = self.k - last.tick if last is not None else 0
                 rest = last.plan[lag:] if (last is not None and mode == "shift") else ()
                 plan = (tuple(rest) + (0,) * T)[:T]
-            poses.append(rollout(s, np.array([plan]), self.sc.dynamics)[0, :, :3])
-        return np.concatenate(poses)
+            S.append(s)
+            plans.append(plan)
+        if not S:
+            return np.empty((0, 3))
+        return rollout(np.array(S), np.array(plans), self.sc.dynamics)[:, :, :3].reshape(-1, 3)
 
     def state_of(self, j: int, psi: Psi | None = None) -> np.ndarray:
         """Agent j's state at this tick: its own, its packet's (``psi``, by default the newest
