@@ -11,7 +11,10 @@ shorter than the tick's work) only the newest is handled, the others are counted
 A tick that leaves this agent out of the order (it was dropped) is answered with an
 authenticated Back, which is what puts it back; the first tick it handles after a gap starts
 with a catch-up query to the peers' ``history`` queryables for the packets of the ticks it
-missed (each agent serves its own last packets there).
+missed (each agent serves its own last packets there). The replies come in through the
+inbox like live packets, never blocking a tick; a peer that has not answered (its route may
+not be back after the stall) is asked again every CATCHUP_RETRY_S, one whose replies a
+query's timeout cut off is asked at once for the rest, for at most CATCHUP_GIVE_UP_S.
 
 Every received message is strictly decoded and, with a swarm key, authenticated before it
 changes anything. A Psi packet passes, in order: its key (a member's, not this agent's), the
@@ -32,6 +35,7 @@ import sys
 import threading
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 import zenoh
@@ -49,6 +53,9 @@ from netem import Netem, NetemConfig
 STALE_TICKS = 8  # Psi packets more than this many ticks before the world's are dropped
 FUTURE_TICKS = 2  # ... and more than this many after it
 SEEKER_TIMEOUT_S = 2.0  # a tick's measurement not answered by then is missed (counted)
+CATCHUP_RETRY_S = 1.0  # a peer that did not answer a catch-up query is asked again after
+CATCHUP_GIVE_UP_S = 15.0  # ... until this long after the gap opened
+CATCHUP_REPLY_S = 5.0  # how long one catch-up query accepts replies
 
 
 class _Refused(Exception):
@@ -56,6 +63,20 @@ class _Refused(Exception):
 
     def __init__(self, counter: str):
         self.counter = counter
+
+
+@dataclass(slots=True)
+class _Gap:
+    """The ticks lo..hi still to catch up on from one peer (main loop only)."""
+
+    lo: int
+    hi: int
+    t_open: float  # when it opened (monotonic)
+    ask_at: float = 0.0  # the next query not before (monotonic)
+    in_flight: bool = False  # a query is out (one at a time)
+    got: int = 0  # authentic replies to the query in flight
+    last: int = -1  # the latest tick served
+    served: bool = False  # some of the gap came in
 
 
 class AgentError(RuntimeError):
@@ -98,9 +119,11 @@ class AgentProcess:
             ("rejected", "foreign", "replayed", "future", "stale", "skipped_ticks"), 0
         )
         self.counts["seeker_timeouts"] = 0
+        self.counts["measured"] = 0  # own measurements (fused as they are taken)
         for name in ("caught_up", "catchup_rejected"):
             self.counts[name] = 0
         self.had: set[tuple[int, int]] = set()  # every (sender, tick) admitted (not pruned)
+        self.gaps: dict[int, _Gap] = {}  # peer -> its open catch-up gap
         self.k_done = -1  # the last tick this agent handled
         self.sent: dict[int, bytes] = {}  # own Psi packets by tick, served on history/<id>
         self._sent_lock = threading.Lock()  # the queryable's thread reads them
@@ -295,6 +318,12 @@ class AgentProcess:
         if kind == "psi":
             self._admit(t, ke, data)
             return None
+        if kind == "history":
+            self._caught_up(ke, data)
+            return None
+        if kind == "asked":
+            self._asked(ke)
+            return None
         return self._read_tick(ke, data)
 
     def _latest(self, tick: P.Tick) -> P.Tick:
@@ -317,6 +346,7 @@ class AgentProcess:
         while True:
             stop.check()
             self._deliver_due()
+            self._ask_gaps()
             if done():
                 return None
             now = self._now()
@@ -346,6 +376,7 @@ class AgentProcess:
                     f"the world left before the end of the run (gone for {self.grace_s:g} s)"
                 )
             if pending is None:
+                self._ask_gaps()
                 try:
                     item = self.inbox.get(timeout=0.1)
                 except queue.Empty:
@@ -435,6 +466,8 @@ class AgentProcess:
         self.k_done = k
         core.order = order
         z = self._measure(k)
+        if z is not None:
+            self.counts["measured"] += 1
         t_meas = self._now()
         core.start_tick(k, z)
         K = sc.scenario.n_steps
@@ -533,41 +566,106 @@ class AgentProcess:
         except Exception:  # a query that cannot be answered is dropped, never a crash
             self.drops.add("history")
 
-    def _catch_up(self, k_from: int, k_to: int, timeout: float = 1.0) -> None:
-        """Ask every peer for its packets of ticks k_from..k_to and admit each reply as a Psi
-        of its key's agent: strictly decoded and authenticated (tick within the asked range),
-        at most CATCHUP_TICKS per peer, a (sender, tick) already admitted skipped. Counted:
-        ``caught_up`` (fused at this tick) and ``catchup_rejected``. Replies skip netem: they
-        are retransmissions of what the stall kept this agent from receiving."""
-        ke = P.key(self.swarm, "history", "*")
-        ask = self.seal.seal(ke, P.Catchup(self.id, max(k_from, 0), k_to))
-        per_peer: dict[int, int] = {}
-        replies = self.s.get(
+    def _catch_up(self, k_from: int, k_to: int) -> None:
+        """Open a gap: ask every peer for its packets of ticks k_from..k_to (a peer's range
+        widened if its previous gap is still open). :meth:`_caught_up` admits the replies,
+        :meth:`_asked` goes on when a query ends, :meth:`_ask_gaps` asks again."""
+        k_from = max(k_from, 0)
+        now = time.monotonic()
+        for j in range(self.n):
+            if j != self.id:
+                g = self.gaps.get(j)
+                if g is not None:  # still open: one range, from the oldest tick missed
+                    g.lo, g.hi = min(g.lo, k_from), max(g.hi, k_to)
+                self.gaps[j] = g or _Gap(k_from, k_to, now)
+        self._ask_gaps()
+
+    def _ask_gaps(self) -> None:
+        """Ask each peer with an open gap and no query in flight whose time has come; a gap
+        not closed CATCHUP_GIVE_UP_S after it opened is given up (its peer gone, or with
+        nothing to serve). Non-blocking: replies and each query's end come through the inbox."""
+        if not self.gaps:
+            return
+        now = time.monotonic()
+        for j, g in list(self.gaps.items()):
+            if g.in_flight or now < g.ask_at:
+                continue
+            if now - g.t_open > CATCHUP_GIVE_UP_S:
+                del self.gaps[j]
+                continue
+            g.in_flight, g.got = True, 0
+            self._ask(j, g.lo, g.hi)
+
+    def _ask(self, j: int, k_from: int, k_to: int) -> None:
+        """One Catchup query to peer j's history queryable: its replies (at most
+        CATCHUP_TICKS; more are counted ``catchup_rejected``), then its end, to the inbox."""
+        ke = P.key(self.swarm, "history", j)
+        n = itertools.count()
+
+        def on_reply(reply: zenoh.Reply) -> None:  # a Zenoh thread: hand over, never raise
+            if reply.ok is None:
+                return
+            if next(n) >= P.CATCHUP_TICKS:
+                self.inbox.put(("history", 0.0, "", b""))  # refused (no such key)
+            else:
+                self.inbox.put(
+                    ("history", 0.0, str(reply.ok.key_expr), reply.ok.payload.to_bytes())
+                )
+
+        self.s.get(
             ke,
-            payload=ask,
-            timeout=timeout,
-            target=zenoh.QueryTarget.ALL,  # every peer's queryable
+            zenoh.handlers.Callback(on_reply, lambda: self.inbox.put(("asked", 0.0, ke, b""))),
+            payload=self.seal.seal(ke, P.Catchup(self.id, k_from, k_to)),
+            timeout=CATCHUP_REPLY_S,
             consolidation=zenoh.ConsolidationMode.NONE,  # every reply, not one per key
         )
-        for reply in replies:
-            if reply.ok is None:
-                continue
-            j = P.agent_id_from_key(str(reply.ok.key_expr), self.n)
-            if j is None or j == self.id or per_peer.get(j, 0) >= P.CATCHUP_TICKS:
-                self.counts["catchup_rejected"] += 1
-                continue
-            per_peer[j] = per_peer.get(j, 0) + 1
-            try:
-                psi = self.core.codec.decode(reply.ok.payload.to_bytes(), ticks=(k_from, k_to))
-            except PacketError:
-                self.counts["catchup_rejected"] += 1
-                continue
-            if psi.sender != j:
-                self.counts["catchup_rejected"] += 1
-            elif (j, psi.tick) not in self.had:
-                self.had.add((j, psi.tick))
-                self.core.receive(psi)
-                self.counts["caught_up"] += 1
+
+    def _caught_up(self, ke: str, data: bytes) -> None:
+        """A catch-up reply, admitted as a Psi of its key's agent: strictly decoded and
+        authenticated (tick within the range asked of that agent), its sender the key's; a
+        (sender, tick) already admitted (live or caught up) is skipped. Counted: ``caught_up``
+        (handed to the core, fused at its next fusion) and ``catchup_rejected``. Replies skip
+        netem: they are retransmissions of what the stall kept this agent from receiving."""
+        j = P.agent_id_from_key(ke, self.n)
+        g = self.gaps.get(j) if j is not None else None
+        if g is None or j == self.id:
+            self.counts["catchup_rejected"] += 1
+            return
+        try:
+            psi = self.core.codec.decode(data, ticks=(g.lo, g.hi))
+        except PacketError:
+            self.counts["catchup_rejected"] += 1
+            return
+        if psi.sender != j:
+            self.counts["catchup_rejected"] += 1
+            return
+        g.got += 1
+        g.last = max(g.last, psi.tick)
+        if (j, psi.tick) not in self.had:
+            self.had.add((j, psi.tick))
+            self.core.receive(psi)
+            self.counts["caught_up"] += 1
+
+    def _asked(self, ke: str) -> None:
+        """A catch-up query ended (all replies in, or its timeout). No authentic reply: the
+        peer is not reachable yet (its route may not be back after the stall), or had nothing
+        left to serve; ask again after CATCHUP_RETRY_S unless it already served part of the
+        gap (then it is closed). Replies: ask at once for the rest after the last tick served
+        (a reply stream the timeout cut off under load), closed when none is left."""
+        j = P.agent_id_from_key(ke, self.n)
+        g = self.gaps.get(j) if j is not None else None
+        if g is None:
+            return
+        g.in_flight = False
+        if g.got == 0:
+            if g.served:
+                del self.gaps[j]
+            else:
+                g.ask_at = time.monotonic() + CATCHUP_RETRY_S
+            return
+        g.served, g.lo = True, g.last + 1
+        if g.lo > g.hi:
+            del self.gaps[j]
 
     def close(self) -> None:
         for d in (self.token, self.history, *self.subs):

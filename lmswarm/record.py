@@ -287,10 +287,14 @@ class Recorder:
                     self.agent_counters[i].get(name, 0) if i in self.agent_counters else None
                     for i in ids
                 ]
-        # peers' measurements (ticks 1..K) never fused by the end of the run
+        # peers' measurements (ticks 1..K) never fused by the end of the run: of what it
+        # fused, its own measurements are the agent's count when it reports one ("measured",
+        # an agent process: a report lost on the way, e.g. after a stall, leaves its
+        # measurement out of this record but not out of the agent's belief), else this record's
+        c = self.agent_counters
         per["missed_measurements"] = [
-            (n - 1) * K - (self.agent_counters[i]["fused"] - int(own[i]))
-            if "fused" in self.agent_counters.get(i, {})
+            (n - 1) * K - (c[i]["fused"] - c[i].get("measured", int(own[i])))
+            if "fused" in c.get(i, {})
             else None
             for i in ids
         ]

@@ -197,9 +197,9 @@ def test_hardened_swarm_under_attack_ends_as_the_clean_run(tls, tmp_path):
 
 @pytest.mark.slow
 def test_hardened_stall_rejoins_and_catches_up_through_the_rules(tls, tmp_path):
-    """SIGSTOP agent 1 for 3 s in the hardened swarm: its Back (report/1) and catch-up query
-    (history/*, answered on history/j) pass the rules; it fuses every peer measurement. The
-    observer's certificate is enough to follow the ticks."""
+    """SIGSTOP agent 1 for 3 s in the hardened swarm: its Back (report/1) and catch-up
+    queries (history/j, answered on history/j) pass the rules; it fuses every peer
+    measurement. The observer's certificate is enough to follow the ticks."""
     run, _ = tls
     sw = Swarm(tmp_path, 4, ["--steps", "150", *FAST], SW, start=False, tls_dir=run)
     ticks: list[int] = []

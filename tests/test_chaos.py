@@ -20,11 +20,14 @@ import pytest
 import zenoh
 
 from agents import protocol as P
+from agents.agent_proc import AgentProcess
+from agents.commands import free_ports
 from agents.zconf import make_config
 from lmswarm.codec import Codec
 from lmswarm.config import Scenario
 from lmswarm.packets import Psi
 from lmswarm.simulator import simulate
+from netem import NetemConfig
 from tests.test_swarm import Swarm
 
 pytestmark = pytest.mark.zenoh
@@ -139,6 +142,87 @@ def test_stalled_agent_never_hangs_the_swarm_and_rejoins(attack):
     assert "Traceback" not in err
     for p in sw.agents:
         assert p.wait(timeout=20) == 0
+
+
+def test_missed_measurements_take_the_agents_own_count():
+    """The report of a stalled tick can be lost while the links come back: the world's record
+    then lacks that own measurement, which the agent fused. Its ``measured`` counter is what
+    ``missed_measurements`` subtracts from ``fused`` (the record's own, without it)."""
+    from lmswarm.record import Recorder, summary_json
+    from lmswarm.world import World
+
+    sc = Scenario().replace(scenario={"agents": 2, "n_steps": 3}, filter={"particles": 60})
+    w = World(sc, 0)
+    s0 = w.initial_states()
+    missed = []
+    for counters in ({"fused": 6}, {"fused": 6, "measured": 3}):
+        rec = Recorder(2, 3, sc.planner.horizon, 60)
+        for k in range(4):
+            for i in range(2):
+                if not (i == 1 and k == 2):  # agent 1's report of tick 2 lost
+                    rec.measured(k, i, s0[i], 5 if k else None)
+                    rec.estimated(k, i, w.r[:2], np.eye(2), (0.0, 0.0))
+        rec.counted(1, counters)  # 3 own + agent 0's 3
+        missed.append(
+            summary_json(rec.result(w, 0, 0, sc, 1.0, {"links": {}}))["missed_measurements"]
+        )
+    assert missed == [[None, -1], [None, 0]]
+
+
+def _joined(session, sc: Scenario, i: int, key: bytes, nonce: bytes) -> AgentProcess:
+    """Agent i of a 2-agent swarm "dedupe" on ``session``, as after its join (the run's
+    nonce in its sealer and its Psi codec)."""
+    a = AgentProcess(session, sc, 0, i, 2, "dedupe", NetemConfig(), key)
+    a.nonce = a.seal.nonce = nonce
+    a.core.codec = P.psi_codec(a.core.model.L, key, "dedupe", nonce)
+    return a
+
+
+def _drain(a: AgentProcess, until, timeout: float = 10.0) -> None:
+    """Handle a's inbox (and due deliveries) until ``until()`` or the timeout."""
+    end = time.monotonic() + timeout
+    while not until() and time.monotonic() < end:
+        a._pump(a._now() + 0.05, until)
+
+
+def test_a_packet_is_handed_to_the_core_once_across_live_and_catch_up():
+    """Two agents on real sessions: agent 1 gets some of agent 0's packets live, catches up
+    on all of them (twice), then gets every one live again: each (sender, tick) reaches the
+    core once, so each measurement is fused once; the other copies are counted."""
+    sc = Scenario().replace(scenario={"agents": 2, "n_steps": 10}, filter={"particles": 60})
+    key, nonce = b"the swarm key of this test, long enough", b"n" * P.NONCE_LEN
+    ep = f"tcp/127.0.0.1:{free_ports(1)[0]}"
+    with zenoh.open(make_config(listen=[ep])) as s0, zenoh.open(make_config(connect=[ep])) as s1:
+        a0 = _joined(s0, sc, 0, key, nonce)
+        packets = {
+            k: a0.core.codec.encode(Psi(0, k, k % 5, (1.0 * k, 2.0, 0.0, 100.0), (0,)))
+            for k in range(1, 7)
+        }
+        for k, data in packets.items():
+            a0._send(k, data)  # served on history/0 (published before agent 1 listens)
+        a1 = _joined(s1, sc, 1, key, nonce)
+        try:
+            a1.k_world = 6
+            ke = P.key("dedupe", "psi", 0)
+            for k in (1, 2, 3):  # live first
+                a1._admit(a1._now(), ke, packets[k])
+            _drain(a1, lambda: not a1.due)
+            for _ in range(2):  # a catch-up, then a second one (every reply a second copy)
+                a1._catch_up(1, 6)
+                _drain(a1, lambda: 0 not in a1.gaps)  # served to the end: the gap closed
+                assert 0 not in a1.gaps
+            assert a1.counts["caught_up"] == 3 and a1.counts["catchup_rejected"] == 0
+            for data in packets.values():  # every packet again, live: a replay or a copy
+                a1._admit(a1._now(), ke, data)
+            _drain(a1, lambda: not a1.due)
+            c = a1.core.counters()
+            assert a1.counts["replayed"] == 3  # (0, 1..3) had taken their live slot
+            assert c["duplicates"] == 3  # (0, 4..6) caught up, then live
+            a1.core._fuse()
+            assert a1.core.fused == 6  # each of agent 0's six measurements once
+        finally:
+            a0.close()
+            a1.close()
 
 
 WRONG = P.Sealer(b"not the swarm key, but long enough")
