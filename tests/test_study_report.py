@@ -109,3 +109,19 @@ def test_report_states_command_code_version_and_seeds(out):
     assert "24 replicates in " in text
     assert "study seed 5" in text and "SeedSequence(5, spawn_key=(r, ...))" in text
     assert "radius 150" in text
+
+
+def test_report_of_a_study_with_a_one_level_factor(tmp_path):
+    """A grid like bursty.toml's (loss = [0.3], a single level) gets its plots: the factor
+    plot's band is a boolean mask over the levels (it was an integer array, so bands were
+    drawn at the wrong levels on log axes and a single level raised IndexError)."""
+    toml = TINY.replace("baseline = { loss = 0.6 }\n", "")  # 6 replicates: a median interval
+    toml = toml.replace("n_steps = 30", "n_steps = 8").replace(
+        "loss = [0.0, 0.6]", "loss = [0.3]\nwindow = [0, 2]"
+    )
+    (tmp_path / "study.toml").write_text(toml)
+    out = tmp_path / "out"
+    run_study(Study.from_toml(tmp_path / "study.toml"), out, jobs=1, progress=False)
+    report_rows(out)
+    for name in ("loss.png", "window.png", "curves-loss.png", "curves-window.png", "report.md"):
+        assert (out / name).stat().st_size > 0, name

@@ -76,7 +76,7 @@ def _factor_plot(res: Results, f: str, path: Path) -> Path:
                 continue
             name = ", ".join(f"{g}={v}" for g, v in gkey) or "cells"
             (line,) = ax.plot(x[ok], iv[ok, 0], "o-", label=name)
-            band = ok & np.isfinite(iv[:, 1]) & np.isfinite(iv[:, 2]) & (~log | (iv[:, 1] > 0))
+            band = ok & np.isfinite(iv[:, 1]) & np.isfinite(iv[:, 2]) & ((not log) | (iv[:, 1] > 0))
             if band.any():
                 ax.fill_between(
                     x[band], iv[band, 1], iv[band, 2], alpha=0.2, color=line.get_color()
