@@ -63,6 +63,7 @@ def _factor_plot(res: Results, f: str, path: Path) -> Path:
     """Each metric against ``f``: median and its 95 % interval, a line per combination of the
     other factors, the reference arms' medians dashed."""
     from matplotlib.figure import Figure
+    from matplotlib.ticker import FuncFormatter
 
     fig = Figure(figsize=(4.2 * len(_PLOTTED), 3.6), layout="constrained")
     axes = fig.subplots(1, len(_PLOTTED))
@@ -87,6 +88,10 @@ def _factor_plot(res: Results, f: str, path: Path) -> Path:
                 ax.axhline(v, ls="--", lw=1, color=_REF_STYLE.get(r.reference, "0.5"), label=r.id)
         if log and ax.has_data():
             _log_axis(ax)
+        levels = np.array([c.factors[f] for c in res.grid], dtype=float)
+        if (levels > 0).all() and levels.max() >= 10 * levels.min():  # e.g. rates 250..20000
+            ax.set_xscale("log")
+            ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
         ax.set_xlabel(f)
         ax.set_title(title, fontsize="medium")
         ax.grid(alpha=0.3)
