@@ -82,6 +82,9 @@ def simulate(
                 net.mark_late(sender, i)
             agents[i].receive_bytes(data)
 
+    # each agent's processor is busy until its last send: a chain whose rounds' deadlines
+    # outlast the tick (16 rounds of 0.1 s in a 1 s tick) plans or reports when it is free
+    t_free = np.full(n, -np.inf)
     for k in range(K + 1):
         t0 = k * tm.tick_s
         for i, ag in enumerate(agents):
@@ -99,6 +102,7 @@ def simulate(
             if k < K:
                 arr = [first.get((j, i), np.inf) for j in ag.waits_for()]
                 t_plan = min(t0 + (ag.round() + 1) * tm.deadline_s, max([t0, *arr]))
+                t_plan = max(t_plan, t_free[i])
                 deliver(i, t_plan)
                 psi, data = ag.decide()
                 rec.planned(k, i, psi.plan, ag.decision_time)
@@ -108,9 +112,10 @@ def simulate(
                 t_send = t_plan + c
                 t_last = max(t_last, t_send)
             else:
-                deliver(i, t0)
+                t_send = max(t0, t_free[i])
+                deliver(i, t_send)
                 psi, data = ag.report()
-                t_send = t0
+            t_free[i] = t_send
             others = [j for j in order if j != i]
             bytes_sent += len(data)
             for d in net.send(t_send, i, data, others, positions):

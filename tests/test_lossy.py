@@ -124,3 +124,15 @@ def test_window_entries_fuse_missed_measurements_once():
     ag.decide()
     ag.end_tick()
     assert ag.fused == 3 and ag.recovered == 2
+
+
+def test_a_chain_outlasting_the_tick_never_sends_back_in_time():
+    """4 rounds of 0.1 s in a 0.25 s tick, every packet lost: each agent waits out its round's
+    deadline, so the last agents are still planning when the next tick (and the report tick)
+    starts. They plan and report when their processor is free, later than the tick start,
+    instead of sending before their previous packet (which the link model refuses)."""
+    sc = SMALL.replace(timing={"tick_s": 0.25, "deadline_s": 0.1})
+    r = simulate(sc, 3, netem=NetemConfig(link=LinkConfig(loss=1.0)))
+    assert r.counters["links"]["delivered"] == 0
+    assert sum(r.counters["missed_plans"]) > 0
+    assert np.isfinite(r.rmse[-1])
