@@ -11,7 +11,6 @@ on if it was an agent (the world drops it) and the launcher exits non-zero at th
 from __future__ import annotations
 
 import atexit
-import ctypes
 import os
 import shutil
 import signal
@@ -23,10 +22,9 @@ from pathlib import Path
 
 from agents import certs, keys
 from agents.commands import agent_cmd, free_ports, loopback, world_cmd
+from lmswarm.tasks import die_with_parent
 
 __all__ = ["Children", "free_ports", "run_swarm"]
-
-_PR_SET_PDEATHSIG = 1
 
 
 def _die_with_parent() -> None:  # runs in the child between fork and exec
@@ -34,11 +32,7 @@ def _die_with_parent() -> None:  # runs in the child between fork and exec
     # a SIGTERM before the child installed its handler (still importing, on a busy machine)
     # waits until agents.stop.install() unblocks it, so the world always writes its results
     signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM})
-    try:
-        libc = ctypes.CDLL("libc.so.6", use_errno=True)
-        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
-    except OSError:
-        pass
+    die_with_parent(signal.SIGTERM)
 
 
 def process_alive(pid: int) -> bool:

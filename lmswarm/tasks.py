@@ -11,15 +11,37 @@ Shared by every command that runs seeded tasks (Monte Carlo runs, study replicat
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import json
 import math
 import os
+import signal
 import sys
+import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 from typing import Any
+
+_PR_SET_PDEATHSIG = 1
+
+
+def die_with_parent(sig: int = signal.SIGTERM) -> None:
+    """Ask the kernel to send ``sig`` to this process when its parent dies (Linux ``prctl``),
+    so a worker or child never outlives the command that started it."""
+    with contextlib.suppress(OSError):
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, sig)
+
+
+def _worker_init() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    die_with_parent()
+
+
+def _interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt  # SIGTERM stops the command like Ctrl-C (one line, no orphans)
 
 
 def run_tasks(
@@ -33,7 +55,9 @@ def run_tasks(
     """``worker(t)`` for every task, in ``jobs`` processes (or on the Dask cluster whose
     scheduler is at ``dask``, reached within ``dask_timeout`` seconds, default
     :data:`lmswarm.cluster.CONNECT_TIMEOUT_S`); ``on_result`` runs in this process as each one
-    finishes (in completion order). On an interrupt the pending ones are cancelled.
+    finishes (in completion order). On an interrupt (Ctrl-C, or SIGTERM while tasks run) the
+    pending ones are cancelled and the running ones end with this process (their workers have
+    the parent-death signal), so nothing outlives the command; finished results are kept.
     """
     if dask is not None:
         from lmswarm.cluster import CONNECT_TIMEOUT_S, run_tasks_dask
@@ -48,17 +72,24 @@ def run_tasks(
     if not tasks:
         return
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    with ProcessPoolExecutor(max_workers=jobs) as ex:
+    main = threading.current_thread() is threading.main_thread()
+    old = signal.signal(signal.SIGTERM, _interrupt) if main else None
+    ex = ProcessPoolExecutor(max_workers=jobs, initializer=_worker_init)
+    try:
         pending = {ex.submit(worker, t) for t in tasks}
-        try:
-            while pending:
-                fin, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for f in fin:
-                    on_result(f.result())
-        except BaseException:
-            for f in pending:
-                f.cancel()
-            raise
+        while pending:
+            fin, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for f in fin:
+                on_result(f.result())
+    except BaseException:
+        # do not wait for the running tasks: the workers die with this process
+        ex.shutdown(wait=False, cancel_futures=True)
+        raise
+    else:
+        ex.shutdown()
+    finally:
+        if main:
+            signal.signal(signal.SIGTERM, old)
 
 
 class Progress:

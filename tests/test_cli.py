@@ -4,11 +4,15 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import signal
 import subprocess
 import sys
+import time
+from pathlib import Path
 
 import pytest
 
+from agents.launcher import process_alive
 from lmswarm import config, flags
 from lmswarm.cli import main, make_parser
 from lmswarm.record import AGGREGATE_KEYS
@@ -227,3 +231,41 @@ def test_child_command_line_rebuilds_the_same_scenario():
     assert flags.scenario_from_args(b).seeker.fov_deg == 47.1234567890123
     assert flags.argv(b) == child
     assert flags.argv(ap.parse_args(["swarm"])) == ["--seed", "0"]  # unset flags stay unset
+
+
+def _children(pid: int) -> set[int]:
+    try:
+        text = Path(f"/proc/{pid}/task/{pid}/children").read_text()
+    except OSError:
+        return set()
+    return {int(c) for c in text.split()}
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_stopped_montecarlo_leaves_no_workers(tmp_path, sig):
+    """SIGTERM or Ctrl-C to `lmswarm montecarlo --jobs 2` mid-run: one line, and its pool
+    workers end with it (they used to keep running, orphaned, after a SIGTERM)."""
+    p = subprocess.Popen(
+        [sys.executable, "-m", "lmswarm.cli", "montecarlo", "--runs", "8", "--jobs", "2"]
+        + ["--steps", "60", "--quiet", "--out", str(tmp_path / "mc")],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        end = time.monotonic() + 60
+        while len(kids := _children(p.pid)) < 2 and time.monotonic() < end:
+            time.sleep(0.05)
+        assert len(kids) >= 2, "the pool never started"
+        time.sleep(0.5)  # the workers are running their first task
+        p.send_signal(sig)
+        with p.stderr:
+            err = p.stderr.read()
+        assert p.wait(timeout=30) != 0
+    finally:
+        p.kill()
+    end = time.monotonic() + 10
+    while any(process_alive(k) for k in kids) and time.monotonic() < end:
+        time.sleep(0.05)
+    assert not any(process_alive(k) for k in kids), "orphaned workers"
+    assert "Traceback" not in err and "interrupted" in err
