@@ -39,6 +39,7 @@ _RUNS = (
     ("missed_plans", "REAL"),
     ("missed_measurements", "REAL"),
     ("links_json", "TEXT"),
+    ("plan_information", "REAL"),
     ("wall_s", "REAL"),
     ("curves", "BLOB"),
 )
@@ -90,6 +91,10 @@ class Store:
         self.con.execute("PRAGMA journal_mode=WAL")
         self.con.execute("PRAGMA synchronous=NORMAL")
         self.con.executescript(_SCHEMA)
+        have = {r[1] for r in self.con.execute("PRAGMA table_info(runs)")}
+        for name, kind in _RUNS:  # a store made before a column was added: NULL there
+            if name not in have:
+                self.con.execute(f"ALTER TABLE runs ADD COLUMN {name} {kind}")
         self.con.commit()
 
     # -- context manager -------------------------------------------------------------------

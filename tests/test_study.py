@@ -70,6 +70,12 @@ def full_rows(out: Path) -> list[dict]:
         ("[study]\nreplicates = 2\n[grid]\nloss = [1.5]\n", "loss"),
         ("[study]\nreplicates = 0\n", "study.replicates"),
         ("[study]\nreplicates = 2\nmethods = ['best']\n", "methods"),
+        ("[study]\nreplicates = 2\nreferences = ['ideal']\n", "study.references"),
+        ("[study]\nreplicates = 2\nreferences = 'alone'\n", "study.references"),
+        (
+            "[study]\nreplicates = 2\nbaseline = { window = 0 }\n[grid]\nloss = [0.1]\n",
+            "study.baseline.window",
+        ),
     ],
 )
 def test_malformed_study_is_one_config_error_naming_the_key(tmp_path, text, needle):
@@ -202,6 +208,41 @@ def test_baseline_and_radius(tmp_path):
     negative = TINY.replace("replicates = 3", "replicates = 3\nradius = -1")
     with pytest.raises(ConfigError, match=r"study\.radius"):
         Study.from_toml(write(tmp_path, negative))
+
+
+def test_baseline_twins_and_chosen_references():
+    """A baseline naming some factors pairs each cell with its twin (its own values of the
+    others); ``references`` chooses the reference arms ([] for none)."""
+    st = Study.from_dict(
+        {
+            "study": {
+                "replicates": 1,
+                "baseline": {"coordination": "sequential"},
+                "references": ["alone"],
+                "coordination": ["sequential", "jacobi"],
+            },
+            "grid": {"agents": [2, 3], "loss": [0.0, 0.3]},
+        }
+    )
+    ids = [c.id for c in st.cells()]
+    assert "coordination=jacobi,agents=3,loss=0.3" in ids
+    assert st.twin_id({"coordination": "jacobi", "agents": 3, "loss": 0.3}) == (
+        "coordination=sequential,agents=3,loss=0.3"
+    )
+    assert st.baseline_id() is None  # a twin per cell, not one baseline cell
+    assert [i for i in ids if not i.startswith("coordination=")] == [
+        "alone,agents=2",
+        "alone,agents=3",
+    ]
+    none = Study.from_dict({"study": {"replicates": 1, "references": []}, "grid": {"loss": [0.1]}})
+    assert [c.id for c in none.cells()] == ["loss=0.1"]
+    with pytest.raises(ConfigError, match=r"study\.baseline 'coordination=sequential,loss=0\.3'"):
+        Study.from_dict(
+            {
+                "study": {"replicates": 1, "baseline": {"coordination": "sequential"}},
+                "cells": [{"coordination": "jacobi", "loss": 0.3}],
+            }
+        )
 
 
 def test_shipped_studies_parse():

@@ -85,6 +85,68 @@ def test_report_pairs_cells_with_perfect_and_the_baseline(out):
     assert "![curves-loss](curves-loss.png)" in text
 
 
+def test_plan_information_is_stored_and_reported(out):
+    """Each replicate stores the information its swarm's plans added (the simulator's
+    ``plan_information`` summed over the ticks, on its own stream: the other metrics are those
+    of a run without it); the report shows it and pairs it."""
+    from lmswarm.simulator import simulate
+
+    res = load(out)
+    cell = res.by_id("loss=0.0")
+    assert np.all(cell.values["plan_information"] > 0)
+    st = Study.from_toml(out.parent / "study.toml")
+    c = next(c for c in st.cells() if c.id == "loss=0.0")
+    plain = simulate(c.scenario, st.seed, 2, netem=c.netem)
+    scored = simulate(c.scenario, st.seed, 2, netem=c.netem, score_plans=True)
+    np.testing.assert_array_equal(plain.rmse, scored.rmse)
+    assert cell.values["plan_information"][2] == pytest.approx(
+        sum(scored.counters["plan_information"])
+    )
+    report_rows(out)
+    text = (out / "report.md").read_text()
+    assert "### plan information (nat)" in text and "| plan information |" in text
+
+
+def test_store_made_before_a_column_gains_it(tmp_path):
+    import sqlite3
+
+    from lmswarm import store
+
+    old = [c for c in store._RUNS if c[0] != "plan_information"]
+    con = sqlite3.connect(tmp_path / store.DB_NAME)
+    con.execute(f"CREATE TABLE runs({', '.join(f'{n} {k}' for n, k in old)})")
+    con.execute("INSERT INTO runs(cell, replicate, rmse) VALUES ('a', 0, 1.5)")
+    con.commit()
+    con.close()
+    with Store(tmp_path) as st:
+        (row,) = st.rows()
+    assert row["rmse"] == 1.5 and row["plan_information"] is None
+
+
+def test_report_pairs_each_cell_with_its_twin(tmp_path):
+    toml = TINY.replace("baseline = { loss = 0.6 }", 'baseline = { coordination = "sequential" }')
+    toml = toml.replace(
+        "replicates = 6",
+        'replicates = 2\nreferences = []\ncoordination = ["sequential", "independent"]',
+    )
+    toml = toml.replace("n_steps = 30", "n_steps = 6")
+    (tmp_path / "study.toml").write_text(toml)
+    out = tmp_path / "out"
+    run_study(Study.from_toml(tmp_path / "study.toml"), out, jobs=1, progress=False)
+    report_rows(out)
+    text = (out / "report.md").read_text()
+    part = text.split(
+        "## Paired differences to the baseline (each cell's twin with coordination = sequential)"
+    )[1]
+    assert "| `coordination=independent,loss=0.6` | 2 | " in part
+    assert "`coordination=sequential,loss=0.6` |" not in part.split("##")[0]
+    assert "- references: none" in text and "Paired differences to `perfect`" not in text
+    assert "- final RMSE, paired against the baseline:" in text
+    res = load(out)
+    ind = res.by_id("coordination=independent,loss=0.6")
+    assert res.twin(ind).id == "coordination=sequential,loss=0.6"
+
+
 def test_report_states_command_code_version_and_seeds(out):
     r = subprocess.run(
         [sys.executable, "-m", "lmswarm.cli", "study", "report", str(out)],

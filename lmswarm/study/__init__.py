@@ -11,7 +11,10 @@ A study file (TOML)::
     replicates = 20
     base = "../scenarios/paper.toml"  # optional, relative to this file
     radius = 10.0                     # optional: "localized" = RMSE stays within this
-    baseline = { loss = 0.0, window = 0 }  # optional: a cell every cell is also paired with
+    baseline = { loss = 0.0, window = 0 }  # optional: a cell every cell is also paired with;
+                                      # naming only some factors pairs each cell with its twin
+                                      # (its own values of the others)
+    references = ["perfect", "alone"] # optional: the reference arms (default both; [] none)
 
     [base.scenario]                   # optional overrides, the sections of a scenario file
     n_steps = 60
@@ -29,10 +32,10 @@ A study file (TOML)::
     # window = 4
 
 The factors and what each one sets are the table :data:`FACTORS`
-(:mod:`lmswarm.study.factors`). Two reference arms are added to every study: ``perfect`` (no
-impairment, sequential coordination) and ``alone`` (no communication: every packet lost,
-independent planning). They are crossed with the study's structural factors (:data:`STRUCTURAL`:
-method, agents, particles) when those vary, so each has its references.
+(:mod:`lmswarm.study.factors`). Two reference arms are added to a study (``references``):
+``perfect`` (no impairment, sequential coordination) and ``alone`` (no communication: every
+packet lost, independent planning). They are crossed with the study's structural factors
+(:data:`STRUCTURAL`: method, agents, particles) when those vary, so each has its references.
 
 Seeds: the study's ``seed`` is the root of one SeedSequence tree and replicate r of *every*
 cell is run as ``simulate(scenario, seed, r, netem=cfg)``, i.e. from the streams

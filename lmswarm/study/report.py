@@ -13,6 +13,8 @@ import math
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from lmswarm import stats
 from lmswarm.study import figures
 from lmswarm.study.factors import FACTORS
@@ -26,8 +28,14 @@ from lmswarm.study.results import (
 )
 from lmswarm.study.run import provenance
 
-#: the metrics compared to the references, in the paired tables
+#: the metrics compared to the references, in the findings and the paired tables
 PAIRED = ("rmse", "t_localize", "err_auc")
+_REFERENCE_DOC = {
+    "perfect": "`perfect` (no impairment, sequential coordination)",
+    "alone": "`alone` (no communication, independent planning)",
+}
+#: further metrics of the paired tables, where the store has them
+PAIRED_MORE = ("entropy", "plan_information")
 
 
 def report_rows(out: str | Path) -> list[dict[str, Any]]:
@@ -144,8 +152,11 @@ def _provenance(res: Results, made_by: dict[str, Any]) -> list[str]:
         f"{res.wall_s / 60:.1f} CPU-minutes (sum of replicate wall times)",
         f"- localized: the swarm RMSE stays within {res.radius:g} units of the truth from that "
         "step to the end (never: not by the last step; counted as K+1 in differences)",
-        "- references: `perfect` (no impairment, sequential coordination), `alone` (no "
-        "communication, independent planning)",
+        "- references: "
+        + (
+            ", ".join(_REFERENCE_DOC[r] for r in sorted({c.reference for c in res.references}))
+            or "none"
+        ),
         "",
         "Factors:",
         "",
@@ -178,10 +189,12 @@ def _doubling(res: Results, rows: list[dict[str, Any]], metric: str) -> list[str
 
 def _findings(res: Results, rows: list[dict[str, Any]]) -> list[str]:
     lines = ["## Findings", ""]
+    perfect = any(r.reference == "perfect" for r in res.references)
+    other, against = (res.reference_for, "`perfect`") if perfect else (res.twin, "the baseline")
     for metric in PAIRED:
         worse, better, unresolved, same = [], [], [], []
         for c in res.grid:
-            ref = res.reference_for(c)
+            ref = other(c)
             if ref is None:
                 continue
             p = compare(res, c, ref, metric)
@@ -193,7 +206,7 @@ def _findings(res: Results, rows: list[dict[str, Any]]) -> list[str]:
                 need = "never" if math.isinf(p.n_needed) else f"~{p.n_needed:.0f}"
                 unresolved.append(f"`{c.id}` (needs {need})")
         label = METRICS[metric].label
-        lines.append(f"- {label}, paired against `perfect`:")
+        lines.append(f"- {label}, paired against {against}:")
         lines.append(f"  - worse: {', '.join(worse) or 'none'}")
         if better:
             lines.append(f"  - better: {', '.join(better)}")
@@ -245,11 +258,15 @@ def _localization(res: Results, ordered: list[dict[str, Any]]) -> list[str]:
 
 def _paired(res: Results, against: str) -> list[str]:
     if against == "baseline":
-        base = res.by_id(res.meta.get("baseline", "")) if res.meta.get("baseline") else None
-        if base is None:
+        pairs = [(c, b) for c in res.grid if (b := res.twin(c)) is not None]
+        if not pairs:
             return []
-        pairs = [(c, base) for c in res.grid if c is not base]
-        title = f"## Paired differences to the baseline `{base.id}`"
+        values = json.loads(res.meta.get("baseline_factors") or "{}")
+        if res.meta.get("baseline"):
+            title = f"## Paired differences to the baseline `{res.meta['baseline']}`"
+        else:
+            twin = ", ".join(f"{k} = {v}" for k, v in values.items())
+            title = f"## Paired differences to the baseline (each cell's twin with {twin})"
     else:
         pairs = [(c, r) for c in res.grid if (r := res.reference_for(c)) is not None]
         pairs += [
@@ -259,6 +276,8 @@ def _paired(res: Results, against: str) -> list[str]:
             if (r := res.reference_for(a)) is not None
         ]
         title = "## Paired differences to `perfect`"
+        if not pairs:
+            return []
     lines = [
         title,
         "",
@@ -267,7 +286,8 @@ def _paired(res: Results, against: str) -> list[str]:
         "observed mean and spread of the differences.",
         "",
     ]
-    for metric in PAIRED:
+    more = [m for m in PAIRED_MORE if any(np.isfinite(c.values[m]).any() for c in res.grid)]
+    for metric in (*PAIRED, *more):
         body = []
         for c, r in pairs:
             p = compare(res, c, r, metric)
@@ -306,6 +326,7 @@ def _links(res: Results, ordered: list[dict[str, Any]]) -> list[str]:
         "missed plans",
         "missed measurements",
         "entropy",
+        "plan information",
         "RMSE / sqrt(CRB)",
     ]
     body = []
@@ -318,6 +339,7 @@ def _links(res: Results, ordered: list[dict[str, Any]]) -> list[str]:
                 _g(d["missed_plans_mean"]),
                 _g(d["missed_measurements_mean"]),
                 _mean(d, "entropy"),
+                _mean(d, "plan_information"),
                 _med(d, "efficiency"),
             ]
         )
@@ -327,8 +349,9 @@ def _links(res: Results, ordered: list[dict[str, Any]]) -> list[str]:
         "Means over replicates: payload bytes each agent offers its radio per tick (before "
         "loss); the share of the packets offered on all links that were delivered, lost, "
         "dropped at a full radio queue, out of range, or delivered late; missed plans and "
-        "measurements per agent over the run. Entropy: mean [t interval]; efficiency: median "
-        "[interval].",
+        "measurements per agent over the run. Entropy and the information the swarm's plans "
+        "added (nats, summed over the ticks; `-` in stores made before it was recorded): "
+        "mean [t interval]; efficiency: median [interval].",
         "",
         *_table(cols, body),
         "",

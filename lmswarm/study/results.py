@@ -18,7 +18,7 @@ import numpy as np
 
 from lmswarm import stats
 from lmswarm.store import Store, decode_curves
-from lmswarm.study.spec import RADIUS
+from lmswarm.study.spec import RADIUS, cell_id
 
 
 @dataclass(frozen=True)
@@ -67,6 +67,7 @@ METRICS = {
         Metric("entropy", "final entropy (nat)", _col("entropy")),
         Metric("efficiency", "RMSE / sqrt(CRB)", _col("efficiency")),
         Metric("bytes_per_agent_step", "bytes/agent/tick", _col("bytes_per_agent_step")),
+        Metric("plan_information", "plan information (nat)", _col("plan_information")),
         Metric("missed_plans", "missed plans", _col("missed_plans")),
         Metric("missed_measurements", "missed measurements", _col("missed_measurements")),
         Metric("delivered", "delivered", _link_share("delivered")),
@@ -127,6 +128,18 @@ class Results:
             if r.reference == ref and same:
                 return r
         return None
+
+    def twin(self, cell: CellData) -> CellData | None:
+        """The cell ``cell`` is paired with under the study's baseline (its own factor values
+        with the baseline's in their place), ``None`` without a baseline or for ``cell``
+        itself. Stores made before twins read the one baseline cell id."""
+        values = json.loads(self.meta.get("baseline_factors") or "{}")
+        if values:
+            both = {**cell.factors, **values}
+            other = self.by_id(cell_id({k: both[k] for k in self.factors if k in both}))
+        else:
+            other = self.by_id(self.meta["baseline"]) if self.meta.get("baseline") else None
+        return None if other is cell else other
 
     def censored(self, cell: CellData, metric: str) -> np.ndarray:
         """``values[metric]`` with a never-localized time counted as K+1 (for differences)."""

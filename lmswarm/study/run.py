@@ -25,7 +25,7 @@ def run_replicate(cell: Cell, seed: int, replicate: int) -> dict[str, Any]:
     """
     from lmswarm.simulator import simulate
 
-    res = simulate(cell.scenario, seed, replicate, netem=cell.netem)
+    res = simulate(cell.scenario, seed, replicate, netem=cell.netem, score_plans=True)
     n = res.entropy.shape[1]
     ticks = res.entropy.shape[0]
     ent = res.entropy.mean(axis=1)
@@ -44,6 +44,7 @@ def run_replicate(cell: Cell, seed: int, replicate: int) -> dict[str, Any]:
         "missed_plans": float(np.mean(c["missed_plans"])),
         "missed_measurements": float(np.mean(c["missed_measurements"])),
         "links_json": json.dumps(c["links"], sort_keys=True),
+        "plan_information": float(np.sum(c["plan_information"])),
         "wall_s": float(res.wall_s),
         "curves": encode_curves(res.rmse, ent, res.crb),
     }
@@ -80,6 +81,7 @@ def run_study(
         store.set_meta("factors", json.dumps(study.factors()))
         store.set_meta("radius", repr(study.radius))
         store.set_meta("baseline", study.baseline_id() or "")
+        store.set_meta("baseline_factors", json.dumps(dict(study.baseline)))
         sessions = [*json.loads(store.meta().get("sessions", "[]")), provenance()]
         store.set_meta("sessions", json.dumps(sessions))
         done = store.done_all()

@@ -16,7 +16,17 @@ from netem import LinkConfig, NetemConfig, load_netem
 REFERENCES = ("perfect", "alone")
 #: top-level (and [study]) keys that are another spelling of a factor's list of values
 _ALIASES = {"methods": "method", "coordination": "coordination"}
-_STUDY_KEYS = ("name", "seed", "replicates", "base", "description", "radius", "baseline", *_ALIASES)
+_STUDY_KEYS = (
+    "name",
+    "seed",
+    "replicates",
+    "base",
+    "description",
+    "radius",
+    "baseline",
+    "references",
+    *_ALIASES,
+)
 _TOP_KEYS = ("study", "base", "netem", "grid", "cells", *_ALIASES)
 #: default radius of "localized" (units of the area): see :func:`lmswarm.stats.time_to_localize`
 RADIUS = 10.0
@@ -68,7 +78,8 @@ class Study:
     cell_list: tuple[tuple[tuple[str, Any], ...], ...] = ()  # or these explicit cells
     source: str = "study"
     radius: float = RADIUS  # an estimate within this distance of the truth is "localized"
-    baseline: tuple[tuple[str, Any], ...] = ()  # factor values of a cell to pair every cell with
+    baseline: tuple[tuple[str, Any], ...] = ()  # factor values every cell's twin takes
+    references: tuple[str, ...] = REFERENCES  # the reference arms added to the cells
 
     # -- parsing ---------------------------------------------------------------------------
     @classmethod
@@ -119,12 +130,17 @@ class Study:
                     "values, e.g. { loss = 0.0, window = 0 }",
                 ).items()
             ),
+            references=_references(st),
         )
         ids = [c.id for c in study.cells()]  # validates every factor value
         if len(set(ids)) != len(ids):
             raise ConfigError("two cells have the same factor values")
-        if study.baseline and study.baseline_id() not in ids:
-            raise ConfigError(f"study.baseline {study.baseline_id()!r} is not a cell of the study")
+        for key in dict(study.baseline):
+            if key not in study.factors():
+                raise ConfigError(f"study.baseline.{key}: {key} is not a factor of the study")
+        for f in study.factor_sets() if study.baseline else ():
+            if (twin := study.twin_id(f)) not in ids:
+                raise ConfigError(f"study.baseline {twin!r} is not a cell of the study")
         return study
 
     # -- cells -----------------------------------------------------------------------------
@@ -178,22 +194,25 @@ class Study:
                 if k in f and f[k] not in struct.setdefault(k, []):
                     struct[k].append(f[k])
         keys = list(struct)
-        for ref in REFERENCES:
+        for ref in self.references:
             for combo in itertools.product(*struct.values()):
                 cells.append(
                     self.make_cell({"reference": ref, **dict(zip(keys, combo, strict=True))})
                 )
         return cells
 
+    def twin_id(self, factors: dict[str, Any]) -> str:
+        """The id of the cell a cell with these factor values is paired with: its own values
+        with the baseline's in their place (the one baseline cell when the baseline names
+        every factor; e.g. the same loss and agents but ``coordination = "sequential"``)."""
+        return cell_id({**factors, **dict(self.baseline)})
+
     def baseline_id(self) -> str | None:
-        """The id of the study's baseline cell, or ``None``."""
-        if not self.baseline:
+        """The id of the study's baseline cell when the baseline names every factor (one cell
+        for all), else ``None`` (no baseline, or a twin per cell: :meth:`twin_id`)."""
+        if not self.baseline or set(dict(self.baseline)) != set(self.factors()):
             return None
-        values = dict(self.baseline)
-        order = [k for k in self.factors() if k in values] + [
-            k for k in values if k not in self.factors()
-        ]
-        return cell_id({k: values[k] for k in order})
+        return self.twin_id({k: None for k in self.factors()})
 
 
 # -- parsing helpers ---------------------------------------------------------------------------
@@ -276,6 +295,15 @@ def _aliases(data: dict[str, Any], st: dict[str, Any]) -> dict[str, tuple[Any, .
                 raise ConfigError(f"{key}: {v!r} is not one of {valid}")
         grid[name] = tuple(vals)
     return grid
+
+
+def _references(st: dict[str, Any]) -> tuple[str, ...]:
+    refs = st.get("references", list(REFERENCES))
+    if not isinstance(refs, list) or not all(r in REFERENCES for r in refs):
+        raise ConfigError(f"study.references must be a list of {list(REFERENCES)} (or [])")
+    if len(set(refs)) != len(refs):
+        raise ConfigError("study.references lists an arm twice")
+    return tuple(refs)
 
 
 def _cell_list(data: dict[str, Any]) -> tuple[tuple[tuple[str, Any], ...], ...]:
