@@ -249,10 +249,11 @@ def test_shipped_studies_parse():
     files = sorted((ROOT / "studies").glob("*.toml"))
     assert {f.stem for f in files} >= {"loss", "bits-vs-loss", "delay-vs-deadline", "swarm-size"}
     for f in files:
-        cells = Study.from_toml(f).cells()
-        ids = [c.id for c in cells]
-        assert any(i.startswith("perfect") for i in ids)
-        assert any(i.startswith("alone") for i in ids)
+        st = Study.from_toml(f)
+        ids = [c.id for c in st.cells()]
+        for ref in st.references:  # every study has both but coordination (its own perfect)
+            assert any(i.startswith(ref) for i in ids)
+        assert len(st.references) == 2 or f.stem == "coordination"
 
 
 # -- running -------------------------------------------------------------------------------------
