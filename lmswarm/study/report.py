@@ -149,7 +149,8 @@ def _provenance(res: Results, made_by: dict[str, Any]) -> list[str]:
         f"from the streams `SeedSequence({seed}, spawn_key=(r, ...))` (common random numbers), "
         "so cells are compared replicate by replicate",
         f"- {len(res.cells)} cells x {reps} replicates of {res.n_steps} steps; simulation time "
-        f"{res.wall_s / 60:.1f} CPU-minutes (sum of replicate wall times)",
+        f"{res.wall_s / 60:.1f} min (the sum of the replicates' wall times, more than their "
+        "CPU time on a loaded machine)",
         f"- localized: the swarm RMSE stays within {res.radius:g} units of the truth from that "
         "step to the end (never: not by the last step; counted as K+1 in differences)",
         "- references: "
