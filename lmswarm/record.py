@@ -33,6 +33,7 @@ PER_AGENT = (
     "missed_plans_late",  # ... that came later in the tick (a deadline missed)
     "missed_plans_lost",  # ... whose sender's liveliness token was gone
     "missed_plans_absent",  # ... that never came (lost in transit, or the sender stalled)
+    "measured",  # own measurements taken and fused (an agent process's count)
     "recovered",  # measurements fused from peers' redundancy windows
     "rejected",  # packets that failed to decode or authenticate
     "duplicates",  # packets seen before
