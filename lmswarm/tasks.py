@@ -37,6 +37,7 @@ def die_with_parent(sig: int = signal.SIGTERM) -> None:
 
 def _worker_init() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # not the parent's handler: SIGTERM ends it
     die_with_parent()
 
 
@@ -82,8 +83,12 @@ def run_tasks(
             for f in fin:
                 on_result(f.result())
     except BaseException:
-        # do not wait for the running tasks: the workers die with this process
+        # do not wait for the running tasks, nor for those already handed to the workers'
+        # queue: stop the workers now (else the interpreter's exit waits for all of them)
+        procs = list((getattr(ex, "_processes", None) or {}).values())
         ex.shutdown(wait=False, cancel_futures=True)
+        for p in procs:
+            p.terminate()
         raise
     else:
         ex.shutdown()
