@@ -12,6 +12,11 @@ so ``colored`` is the chain) and ``grid`` (agents on a square grid 900 apart in 
 to hold it; with the interaction radius 2 (range_max + T v dt) = 1380 the interaction graph
 starts as the king's graph, 4 colours).
 
+``--neighbours M ...`` runs ``jacobi`` and ``colored`` with each neighbourhood bound
+``planner.neighbours`` = M (0: every agent in range, the default; the other modes ignore it
+and run once, at 0): each agent then interacts only with its M nearest agents, either way
+(:func:`lmswarm.coordination.interaction_graph`).
+
 Prints one JSON object per (geometry, mode, N): tick latency median / p90 / max (ms), rounds
 median and max, median planning wall ms, the run's wall s. Modes are interleaved within each
 N, so a load change on a shared machine hits them alike.
@@ -21,7 +26,8 @@ times per (mode, link, N) of ``--agents``, ``--netem`` and ``--modes`` (``joint`
 it fits), in ``--jobs`` processes, and prints per group the mean and standard error of the
 final RMSE, the final mean entropy and the information the swarm's plans added (the sum over
 ticks of ``plan_information``, :func:`lmswarm.coordination.swarm_information`), with the
-paired difference from ``sequential``; ``--rows FILE`` keeps every run as it ends and
+paired difference from ``sequential`` and, for a bounded neighbourhood, from the same mode at
+``neighbours = 0``; ``--rows FILE`` keeps every run as it ends and
 ``--summarize FILE`` summarizes such a file (runs split over invocations, ``--first-run``).
 """
 
@@ -35,17 +41,23 @@ import time
 import numpy as np
 
 from lmswarm.config import ConfigError, Scenario
-from lmswarm.coordination import interaction_graph, scenario_radius
+from lmswarm.coordination import GEOMETRIC, scenario_graph
 from lmswarm.simulator import simulate
 from lmswarm.tasks import run_tasks
 
 SPACING = 900.0
 
 
-def scenario(n: int, mode: str, geometry: str, steps: int, particles: int) -> Scenario:
+def neighbourhoods(mode: str, ms: list[int]) -> list[int]:
+    """The ``planner.neighbours`` values to run ``mode`` at: all of ``ms`` for the modes that
+    read the interaction graph, 0 alone for the others (they ignore it)."""
+    return list(ms) if mode in GEOMETRIC else [0]
+
+
+def scenario(n: int, mode: str, geometry: str, steps: int, particles: int, m: int) -> Scenario:
     sc = Scenario().replace(
         scenario={"agents": n, "n_steps": steps},
-        planner={"coordination": mode, "plan_particles": min(particles, 200)},
+        planner={"coordination": mode, "plan_particles": min(particles, 200), "neighbours": m},
         filter={"particles": particles},
         timing={"compute": "cpu", "deadline_s": 10.0, "tick_s": 1000.0},
     )
@@ -57,15 +69,16 @@ def scenario(n: int, mode: str, geometry: str, steps: int, particles: int) -> Sc
     return sc
 
 
-def bench(n: int, mode: str, geometry: str, steps: int, particles: int, seed: int) -> dict:
+def bench(n: int, mode: str, geometry: str, steps: int, particles: int, seed: int, m: int) -> dict:
     t0 = time.perf_counter()
-    r = simulate(scenario(n, mode, geometry, steps, particles), seed)
+    r = simulate(scenario(n, mode, geometry, steps, particles, m), seed)
     lat = np.array(r.counters["tick_latency_s"]) * 1e3
     rounds = np.array(r.counters["rounds"])
     return {
         "bench": "coordination",
         "geometry": geometry,
         "mode": mode,
+        "neighbours": m,
         "agents": n,
         "steps": steps,
         "particles": particles,
@@ -74,22 +87,25 @@ def bench(n: int, mode: str, geometry: str, steps: int, particles: int, seed: in
         "tick_ms_max": round(float(lat.max()), 2),
         "rounds_median": float(np.median(rounds)),
         "rounds_max": int(rounds.max()),
+        # the most peers an agent of the run conditions on (agent 0's graphs of the states)
+        "degree_max": max_degree(r.states, scenario(n, mode, geometry, steps, particles, m)),
         "decision_wall_ms_median": round(float(np.median(r.decision_s) * 1e3), 2),
         "wall_s": round(time.perf_counter() - t0, 1),
     }
 
 
-def quality_run(task: tuple[str, str, int, int, int, int, int]) -> dict:
-    mode, netem, n, steps, particles, seed, run = task
+def quality_run(task: tuple[str, str, int, int, int, int, int, int]) -> dict:
+    mode, netem, n, steps, particles, seed, run, m = task
     sc = Scenario().replace(
         scenario={"agents": n, "n_steps": steps},
-        planner={"coordination": mode, "plan_particles": min(particles, 200)},
+        planner={"coordination": mode, "plan_particles": min(particles, 200), "neighbours": m},
         filter={"particles": particles},
         comms={"netem": netem},
     )
     r = simulate(sc, seed, run, score_plans=True)
     return {
         "mode": mode,
+        "neighbours": m,
         "netem": netem,
         "agents": n,
         "run": run,
@@ -107,8 +123,13 @@ def quality_run(task: tuple[str, str, int, int, int, int, int]) -> dict:
 
 def complete_graph(states: np.ndarray, sc: Scenario) -> bool:
     """Whether every pair of agents at ``states`` (n, 4) interacts (coordination.py)."""
-    adj = interaction_graph(states[:, :2], scenario_radius(sc))
+    adj = scenario_graph(sc, states[:, :2])
     return bool(adj.sum() == adj.shape[0] * (adj.shape[0] - 1))
+
+
+def max_degree(states: np.ndarray, sc: Scenario) -> int:
+    """The largest degree of the interaction graphs of a run's ``states`` (K + 1, n, 4)."""
+    return max(int(scenario_graph(sc, s[:, :2]).sum(1).max()) for s in states)
 
 
 def quality(a: argparse.Namespace) -> None:
@@ -121,10 +142,11 @@ def quality(a: argparse.Namespace) -> None:
                 except ConfigError:
                     continue
                 tasks += [
-                    (mode, netem, n, a.steps, a.particles, a.seed, run)
+                    (mode, netem, n, a.steps, a.particles, a.seed, run, m)
                     for run in range(a.first_run, a.first_run + a.quality)
+                    for m in neighbourhoods(mode, a.neighbours)
                 ]
-    tasks.sort(key=lambda t: t[-1])  # replicate-major: a partial measurement covers every group
+    tasks.sort(key=lambda t: t[6])  # replicate-major: a partial measurement covers every group
     rows: list[dict] = []
 
     def done(row: dict) -> None:
@@ -146,26 +168,33 @@ def _mean_se(v: np.ndarray) -> tuple[float, float]:
 
 
 def summarize(rows: list[dict]) -> None:
-    """One line per (N, link, mode): mean and standard error of each of :data:`KEYS`, and the
-    paired difference from ``sequential`` over the runs both have (common random numbers)."""
-    by = {(r["agents"], r["netem"], r["mode"], r["run"]): r for r in rows}  # last row wins
+    """One line per (N, link, mode, neighbours): mean and standard error of each of
+    :data:`KEYS`, and the paired difference over the runs both have (common random numbers)
+    from ``sequential`` (``_minus_seq``) and, at ``neighbours`` > 0, from the same mode at 0
+    (``_minus_m0``)."""
+    by = {
+        (r["agents"], r["netem"], r["mode"], r.get("neighbours", 0), r["run"]): r for r in rows
+    }  # last row wins
     groups: dict[tuple, dict[int, dict]] = {}
-    for (n, netem, mode, run), r in by.items():
-        groups.setdefault((n, netem, mode), {})[run] = r
-    for (n, netem, mode), g in sorted(groups.items()):
+    for (n, netem, mode, m, run), r in by.items():
+        groups.setdefault((n, netem, mode, m), {})[run] = r
+    for (n, netem, mode, m), g in sorted(groups.items()):
         out = {"bench": "coordination-quality", "agents": n, "netem": netem, "mode": mode}
-        out |= {"runs": len(g), "steps": next(iter(g.values())).get("steps")}
-        ref = groups.get((n, netem, "sequential"), {})
-        common = sorted(set(g) & set(ref))
+        out |= {"neighbours": m, "runs": len(g), "steps": next(iter(g.values())).get("steps")}
+        refs = {"seq": groups.get((n, netem, "sequential", 0), {}) if mode != "sequential" else {}}
+        refs["m0"] = groups.get((n, netem, mode, 0), {}) if m else {}
         for key in KEYS:
             v = np.array([r.get(key, np.nan) for r in g.values()], dtype=float)
             out[f"{key}_mean"], out[f"{key}_se"] = _mean_se(v)
             out[f"{key}_median"] = round(float(np.median(v)), 3)
-            if mode != "sequential" and len(common) > 1:
-                d = np.array(
-                    [g[i].get(key, np.nan) - ref[i].get(key, np.nan) for i in common], dtype=float
-                )
-                out[f"{key}_minus_seq"], out[f"{key}_minus_seq_se"] = _mean_se(d)
+            for name, ref in refs.items():
+                common = sorted(set(g) & set(ref))
+                if len(common) > 1:
+                    d = np.array(
+                        [g[i].get(key, np.nan) - ref[i].get(key, np.nan) for i in common],
+                        dtype=float,
+                    )
+                    out[f"{key}_minus_{name}"], out[f"{key}_minus_{name}_se"] = _mean_se(d)
         print(json.dumps(out), flush=True)
 
 
@@ -179,6 +208,14 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=20)
     ap.add_argument("--particles", type=int, default=200)
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument(
+        "--neighbours",
+        type=int,
+        nargs="+",
+        default=[0],
+        metavar="M",
+        help="planner.neighbours of jacobi and colored (0: every agent in range)",
+    )
     ap.add_argument("--quality", type=int, default=0, metavar="RUNS")
     ap.add_argument("--netem", nargs="+", default=["perfect", "lossy-30"])
     ap.add_argument("--jobs", type=int, default=1)
@@ -196,8 +233,9 @@ def main() -> None:
     for geometry in a.geometry:
         for n in a.agents:
             for mode in a.modes:
-                row = bench(n, mode, geometry, a.steps, a.particles, a.seed)
-                print(json.dumps(row), flush=True)
+                for m in neighbourhoods(mode, a.neighbours):
+                    row = bench(n, mode, geometry, a.steps, a.particles, a.seed, m)
+                    print(json.dumps(row), flush=True)
 
 
 if __name__ == "__main__":

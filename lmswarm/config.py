@@ -175,6 +175,8 @@ class PlannerConfig:
     tie_tol: float = 1e-3  # nats; plans this close to the best tie, broken towards the estimate
     search: str = "detection"  # all plans ~0 nats: "detection"/"soonest" search, "none" ties
     search_steps: int = 20  # macro-action length of the search objective, steps
+    # m: jacobi / colored interact only with each agent's m nearest (either way); 0 = all
+    neighbours: int = 0
 
     def __post_init__(self) -> None:
         check(
@@ -208,6 +210,10 @@ class PlannerConfig:
         check(
             isinstance(self.plan_particles, int) and self.plan_particles >= 10,
             "planner.plan_particles must be >= 10",
+        )
+        check(
+            isinstance(self.neighbours, int) and self.neighbours >= 0,
+            "planner.neighbours must be an integer >= 0",
         )
 
 

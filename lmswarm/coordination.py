@@ -15,6 +15,10 @@ Coordination modes (``planner.coordination``, registry :data:`MODES`):
 * ``independent`` - round 0, given nothing;
 * ``joint`` - round 0: every agent solves the whole swarm's plan (eq. 9) from known states.
 
+``planner.neighbours`` = m > 0 bounds the interaction graph of ``colored`` and ``jacobi`` to
+each agent's m nearest agents, either way (:func:`interaction_graph`), so an agent's rounds
+and the plans it conditions on are bounded by its neighbourhood, not the swarm.
+
 A :class:`Schedule` answers, for one agent and tick, which peers' current-tick packets it
 waits for before planning (:meth:`Schedule.waits_for`), which peers' plans it conditions on
 (:meth:`Schedule.conditions_on`, received this tick or predicted), and its round (the
@@ -58,16 +62,36 @@ def scenario_radius(sc: Scenario) -> float:
     return interaction_radius(sc.seeker.range_max, dyn.v, dyn.dt, sc.planner.horizon)
 
 
-def interaction_graph(P: np.ndarray, radius: float) -> np.ndarray:
-    """Adjacency of the interaction graph, ``(n, n)`` bool, no self-loops.
+def interaction_graph(P: np.ndarray, radius: float, neighbours: int = 0) -> np.ndarray:
+    """Adjacency of the interaction graph, ``(n, n)`` bool, symmetric, no self-loops.
 
-    P : (n, 2) positions of the agents (in ``order``); i ~ j iff |p_i - p_j| <= radius.
+    P : (n, 2) positions of the agents (in ``order``); i ~ j iff |p_i - p_j| <= radius and,
+    with ``neighbours`` = m > 0 (``planner.neighbours``), j is among i's m nearest agents or i
+    among j's (:func:`nearest`): a neighbourhood bounded by m whatever n, the information each
+    agent decides from, as in Resource-Aware distributed Greedy. m = 0 keeps every pair the
+    distance test joins. A row of NaN (a position unknown) is joined to nobody here.
     """
     P = np.asarray(P, dtype=float).reshape(-1, 2)
     d2 = ((P[:, None, :] - P[None, :, :]) ** 2).sum(-1)
     adj = d2 <= float(radius) ** 2
     np.fill_diagonal(adj, False)
+    if neighbours > 0:
+        knn = nearest(d2, int(neighbours))
+        adj &= knn | knn.T
     return adj
+
+
+def nearest(d2: np.ndarray, m: int) -> np.ndarray:
+    """``(n, n)`` bool: row i marks i's m nearest other agents, by squared distance ``d2``
+    (n, n), ties broken by the lower index; NaN distances (unknown positions) rank last."""
+    d2 = np.array(d2, dtype=float)
+    n = d2.shape[0]
+    d2[np.isnan(d2)] = np.finfo(float).max
+    np.fill_diagonal(d2, np.inf)  # never its own neighbour (it ranks after every other)
+    rank = np.argsort(d2, axis=1, kind="stable")[:, : min(m, n - 1)]  # stable: index breaks ties
+    knn = np.zeros((n, n), dtype=bool)
+    np.put_along_axis(knn, rank, True, axis=1)
+    return knn
 
 
 def greedy_coloring(adj: np.ndarray) -> np.ndarray:
@@ -133,10 +157,12 @@ def schedule(
     order: Sequence[int],
     positions: Mapping[int, np.ndarray] | None = None,
     radius: float = np.inf,
+    neighbours: int = 0,
 ) -> Schedule:
     """The rounds of one tick. ``positions`` (id -> (2,) known position) are needed by the
-    :data:`GEOMETRIC` modes, with the :func:`interaction_radius`; an agent missing from them
-    interacts with every agent."""
+    :data:`GEOMETRIC` modes, with the :func:`interaction_radius` and the neighbourhood bound
+    ``neighbours`` (:func:`interaction_graph`); an agent missing from them interacts with
+    every agent (it may be anywhere, so among anyone's nearest)."""
     if mode not in MODES:
         raise ValueError(f"coordination must be one of {list(MODES)}, not {mode!r}")
     order = tuple(int(i) for i in order)
@@ -153,7 +179,7 @@ def schedule(
             for i in order
         ]
     ).reshape(n, 2)
-    adj = interaction_graph(P, radius)
+    adj = interaction_graph(P, radius, neighbours)
     unknown = np.isnan(P).any(axis=1)  # an agent never heard of may be anywhere
     adj |= unknown[:, None] | unknown[None, :]
     np.fill_diagonal(adj, False)
@@ -164,13 +190,20 @@ def schedule(
 def tick_schedule(
     sc: Scenario, order: Sequence[int], positions: Mapping[int, np.ndarray] | None = None
 ) -> Schedule:
-    """The rounds of one tick of scenario ``sc`` (its ``planner.coordination`` and
-    :func:`scenario_radius`), from the agents' known ``positions`` (id -> (2,)); what the agent
-    core schedules after ``start_tick`` and what a run's analysis recomputes from its states."""
+    """The rounds of one tick of scenario ``sc`` (its ``planner.coordination``,
+    :func:`scenario_radius` and ``planner.neighbours``), from the agents' known ``positions``
+    (id -> (2,)); what the agent core schedules after ``start_tick`` and what a run's analysis
+    recomputes from its states."""
     mode = sc.planner.coordination
     if mode not in GEOMETRIC:
         return schedule(mode, order)
-    return schedule(mode, order, positions, scenario_radius(sc))
+    return schedule(mode, order, positions, scenario_radius(sc), sc.planner.neighbours)
+
+
+def scenario_graph(sc: Scenario, P: np.ndarray) -> np.ndarray:
+    """The interaction graph ``(n, n)`` of scenario ``sc`` (:func:`scenario_radius`,
+    ``planner.neighbours``) over positions P : (n, 2)."""
+    return interaction_graph(P, scenario_radius(sc), sc.planner.neighbours)
 
 
 def swarm_information(

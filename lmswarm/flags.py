@@ -58,6 +58,13 @@ FLAGS: tuple[Flag, ...] = (
         "coordination mode of the proposed method",
         choices=COORDINATION,
     ),
+    Flag(
+        "--neighbours",
+        ("planner", "neighbours"),
+        "jacobi/colored: interact with the m nearest agents only (0: every agent in range)",
+        int,
+        "M",
+    ),
     Flag("--particles", ("filter", "particles"), "particles per agent", int, "N"),
     Flag("--agents", ("scenario", "agents"), "number of agents", int, "N"),
     Flag("--steps", ("scenario", "n_steps"), "number of steps", int, "K"),

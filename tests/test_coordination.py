@@ -15,8 +15,11 @@ from lmswarm.coordination import (
     greedy_coloring,
     interaction_graph,
     interaction_radius,
+    nearest,
+    scenario_graph,
     schedule,
     swarm_information,
+    tick_schedule,
 )
 from lmswarm.information import exact_information
 from lmswarm.packets import Psi
@@ -83,6 +86,110 @@ def test_colouring_is_proper_and_within_max_degree_plus_one(seed):
     c = greedy_coloring(adj)
     assert _proper(adj, c)
     assert c.max() + 1 <= adj.sum(1).max() + 1
+
+
+# -- a bounded neighbourhood (planner.neighbours) ---------------------------------------------
+def _clustered(seed: int, clusters: int = 3, size: int = 12) -> np.ndarray:
+    """``(clusters * size, 2)``: clusters 3000 apart of agents within 150 of their centre, so
+    the distance test (radius 1380) joins every pair of a cluster and no other."""
+    rng = np.random.default_rng(seed)
+    C = np.c_[3000.0 * np.arange(clusters), np.zeros(clusters)]
+    return (C[:, None, :] + rng.uniform(-150, 150, (clusters, size, 2))).reshape(-1, 2)
+
+
+def test_nearest_breaks_ties_by_index_and_ranks_unknown_last():
+    P = np.array([[0.0, 0.0], [1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [np.nan, np.nan]])
+    d2 = ((P[:, None] - P[None]) ** 2).sum(-1)
+    np.testing.assert_array_equal(np.flatnonzero(nearest(d2, 1)[0]), [1])  # 1, 2, 3 tie
+    np.testing.assert_array_equal(np.flatnonzero(nearest(d2, 2)[0]), [1, 2])
+    np.testing.assert_array_equal(np.flatnonzero(nearest(d2, 4)[0]), [1, 2, 3, 4])
+    assert not nearest(d2, 9).diagonal().any() and nearest(d2, 9).sum(1).max() == 4
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("m", [1, 2, 3, 6])
+def test_bounded_graph_is_symmetric_in_the_distance_test_and_keeps_the_m_nearest(seed, m):
+    """Clusters of 12 that the distance test makes cliques (12 colours): with m the graph
+    keeps each agent's m nearest (either way), so its degree is at most m + 6 m (an agent is
+    among the m nearest of at most 6 m others in the plane: 60-degree cones) and the colours
+    at most the degree + 1, whatever the cluster size."""
+    P, r = _clustered(seed), 1380.0
+    full, adj = interaction_graph(P, r), interaction_graph(P, r, m)
+    np.testing.assert_array_equal(adj, adj.T)
+    assert not (adj & ~full).any() and not adj.diagonal().any()
+    d2 = ((P[:, None] - P[None]) ** 2).sum(-1)
+    assert (adj >= nearest(d2, m)).all()  # within one cluster every nearest is in range
+    deg = adj.sum(1)
+    assert deg.min() >= m and deg.max() <= min(7 * m, 11)
+    c = greedy_coloring(adj)
+    assert _proper(adj, c) and c.max() + 1 <= deg.max() + 1
+    assert greedy_coloring(full).max() + 1 == 12
+
+
+def test_bounded_rounds_do_not_grow_with_the_swarm_from_the_paper_start():
+    """The paper's starts (a ring of radius 150 beyond the fourth: every pair in range): with
+    m = 3 colored needs a number of rounds and jacobi conditions on a number of peers bounded
+    by the neighbourhood, not N."""
+    for n in (8, 16, 32, 64):
+        sc = Scenario().replace(scenario={"agents": n}, planner={"neighbours": 3})
+        pos = dict(enumerate(np.array(sc.agent_starts())))
+        col = tick_schedule(sc.replace(planner={"coordination": "colored"}), range(n), pos)
+        jac = tick_schedule(sc.replace(planner={"coordination": "jacobi"}), range(n), pos)
+        assert col.n_rounds <= 7 * 3 + 1 and col.adj.sum(1).max() <= 7 * 3, n
+        assert max(len(jac.conditions_on(i)) for i in range(n)) <= 7 * 3, n
+        assert all(col.round_of(j) < col.round_of(i) for i in range(n) for j in col.waits_for(i))
+    assert col.n_rounds <= 4 and jac.adj.sum(1).max() <= 5  # the ring at 64: measured values
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_neighbours_beyond_the_swarm_is_every_agent_in_range(seed):
+    P = np.random.default_rng(seed).uniform(0, 3000, (15, 2))
+    full = interaction_graph(P, 1380.0)
+    assert 0 < full.sum() < 15 * 14  # the distance test decides some pairs
+    for m in (14, 15, 40):
+        np.testing.assert_array_equal(interaction_graph(P, 1380.0, m), full)
+    pos = dict(enumerate(P))
+    for mode in ("colored", "jacobi"):
+        a, b = schedule(mode, range(15), pos, 1380.0), schedule(mode, range(15), pos, 1380.0, 14)
+        assert a.rounds == b.rounds and all(a.conditions_on(i) == b.conditions_on(i) for i in pos)
+
+
+def test_default_graph_is_the_plain_distance_test():
+    sc = Scenario().replace(scenario={"agents": 30})
+    assert sc.planner.neighbours == 0
+    P = _clustered(0, 3, 10)
+    d2 = ((P[:, None] - P[None]) ** 2).sum(-1)
+    np.testing.assert_array_equal(
+        scenario_graph(sc, P), (d2 <= 1380.0**2) & ~np.eye(30, dtype=bool)
+    )
+
+
+def test_neighbours_is_validated():
+    for bad in (-1, 2.5, True, "3"):
+        with pytest.raises(ConfigError, match=r"planner\.neighbours"):
+            Scenario().replace(planner={"neighbours": bad})
+
+
+def test_every_core_computes_the_same_bounded_schedule():
+    """Under perfect links every agent knows the same positions, so every core's graph and
+    rounds are the same, and whoever an agent waits for plans in an earlier round."""
+    P = _clustered(1, 2, 6)
+    n = len(P)
+    sc = SMALL.replace(
+        scenario={"agents": n, "starts": P.tolist()},
+        planner={"coordination": "colored", "neighbours": 2},
+        dynamics={"area": 4000.0},
+    )
+    s0 = {i: np.array([*P[i], 0.0, 200.0]) for i in range(n)}
+    cores = [AgentCore(i, sc, s0[i], 0, list(range(n)), 0, s0) for i in range(n)]
+    for c in cores:
+        c.start_tick(0, None)
+    ref = cores[0].schedule
+    assert ref.n_rounds < 6  # bounded: the distance test alone needs 6 (two cliques of 6)
+    for c in cores:
+        assert c.schedule.rounds == ref.rounds
+        np.testing.assert_array_equal(c.schedule.adj, ref.adj)
+        assert all(ref.round_of(j) < c.round() for j in c.waits_for())
 
 
 # -- schedules --------------------------------------------------------------------------------
@@ -200,6 +307,38 @@ def test_colored_with_every_agent_interacting_is_sequential():
     assert col.counters["rounds"] == [4] * 6  # the paper's start: every pair interacts
     _same(seq, col)
     assert col.counters["tick_latency_s"] == seq.counters["tick_latency_s"]
+
+
+@pytest.mark.parametrize("mode", ["jacobi", "colored"])
+def test_neighbours_beyond_the_swarm_changes_no_run(mode):
+    """m >= N - 1 keeps every pair in range: the run is m = 0's bit for bit, with loss (the
+    schedules come from predicted positions) and with the paper's start."""
+    sc = SMALL.replace(planner={"coordination": mode}, comms={"netem": "lossy-30"})
+    ref = simulate(sc, 6)
+    for m in (3, 10):
+        got = simulate(sc.replace(planner={"neighbours": m}), 6)
+        _same(ref, got)
+        assert got.counters == ref.counters
+
+
+def test_bounded_colored_swarm_misses_no_plan_under_perfect_links():
+    """Two clusters of six: the distance test gives 6 rounds; with m = 2 the cores' common
+    schedule has fewer, every waited-for plan arrives (consistent schedules), and the tick
+    lasts the rounds times the planning time."""
+    P = _clustered(2, 2, 6)
+    sc = SMALL.replace(
+        scenario={"agents": 12, "starts": P.tolist(), "n_steps": 4},
+        planner={"coordination": "colored", "neighbours": 2},
+        dynamics={"area": 4000.0},
+    )
+    full = simulate(sc.replace(planner={"neighbours": 0}), 0)
+    r = simulate(sc, 0)
+    assert full.counters["rounds"] == [6] * 4
+    assert max(r.counters["rounds"]) < 6
+    assert sum(r.counters["missed_plans"]) == 0
+    np.testing.assert_allclose(
+        r.counters["tick_latency_s"], np.array(r.counters["rounds"]) * sc.timing.compute_s
+    )
 
 
 def test_colored_with_no_agent_interacting_is_independent():

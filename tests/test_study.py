@@ -140,6 +140,7 @@ def test_apply_factor_every_factor():
         "range": 500.0,
         "agents": 3,
         "coordination": "joint",
+        "neighbours": 3,
         "method": "coverage",
         "particles": 60,
     }
@@ -155,6 +156,7 @@ def test_apply_factor_every_factor():
     assert sc.comms.window == 2
     assert sc.scenario.agents == 3
     assert (sc.planner.coordination, sc.planner.method) == ("joint", "coverage")
+    assert sc.planner.neighbours == 3
     assert sc.filter.particles == 60
     with pytest.raises(ConfigError, match="unknown factor"):
         apply_factor(sc, net, "speed", 1.0)

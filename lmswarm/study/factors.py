@@ -187,6 +187,12 @@ _TABLE = (
         choices=COORDINATION,
     ),
     Factor(
+        "neighbours",
+        int,
+        "jacobi/colored neighbourhood bound planner.neighbours: each agent's m nearest (0: all)",
+        _scenario("planner", "neighbours"),
+    ),
+    Factor(
         "method",
         str,
         "planning method",
