@@ -175,6 +175,7 @@ class PlannerConfig:
     tie_tol: float = 1e-3  # nats; plans this close to the best tie, broken towards the estimate
     search: str = "detection"  # all plans ~0 nats: "detection"/"soonest" search, "none" ties
     search_steps: int = 20  # macro-action length of the search objective, steps
+    tail: int = 0  # m: poses of straight flight scored after each plan's T (0: the paper's)
 
     def __post_init__(self) -> None:
         check(
@@ -205,6 +206,7 @@ class PlannerConfig:
             isinstance(self.search_steps, int) and 1 <= self.search_steps <= 200,
             "planner.search_steps must be 1..200",
         )
+        check(isinstance(self.tail, int) and 0 <= self.tail <= 12, "planner.tail must be 0..12")
         check(
             isinstance(self.plan_particles, int) and self.plan_particles >= 10,
             "planner.plan_particles must be >= 10",

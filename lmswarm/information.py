@@ -38,6 +38,10 @@ from scipy.special import xlogy
 from lmswarm.resampling import systematic
 from lmswarm.seeker import SeekerModel
 
+#: the last ``tail`` symbols of a candidate (``planner.tail``) are estimated on every
+#: TAIL_THIN-th conditioning sample: S / TAIL_THIN draws
+TAIL_THIN = 4
+
 
 def _information(
     W: np.ndarray, Pr: np.ndarray, Pb: np.ndarray, nd: np.ndarray, Hc: np.ndarray, wr, wb
@@ -81,6 +85,7 @@ def rb_information(
     S: int,
     rng: np.random.Generator,
     rule: str = "bounded",
+    tail: int = 0,
 ) -> np.ndarray:
     """Rao-Blackwellized estimate of I(R; Z_cand | Z_fixed) for each candidate, ``(C,)``.
 
@@ -123,8 +128,12 @@ def rb_information(
         mi = _information(W_par[par], Pr, Pb, nd, Hc, tab.wr[cols], tab.wb)
         total += mi.mean(axis=1)[inv]
         if j + 1 < M:
-            U = rng.random((S, 3))  # common random numbers across the nodes of step j
-            z = tab.sample(loc, anc, np.broadcast_to(U, (uniq.shape[0], S, 3)))
+            if j + 1 == M - tail:
+                # the tail's symbols are conditioned on every TAIL_THIN-th sample (anc is
+                # systematic, so a stride of it is a systematic subsample: still unbiased)
+                anc, lw_par = anc[::TAIL_THIN], lw_par[:, ::TAIL_THIN]
+            U = rng.random((len(anc), 3))  # common random numbers across the nodes of step j
+            z = tab.sample(loc, anc, np.broadcast_to(U, (uniq.shape[0], len(anc), 3)))
             with np.errstate(divide="ignore"):
                 lw_par = lw_par[par] + np.log(tab.lik(loc, z, nd))  # p(r | z_<=j), unnormalized
             W_par = _normalize_rows(lw_par)

@@ -239,18 +239,21 @@ def receding_horizon(objective: Callable[[Context], Objective]) -> Callable[[Con
 
 
 def _plan_information(c: Context, objective: Objective) -> Plan:
-    from lmswarm.planner import best_response, candidate_plans, joint_optimum
+    from lmswarm.planner import best_response, candidate_plans, joint_optimum, with_tail
 
     p, dyn = c.sc.planner, c.sc.dynamics
     if p.coordination == "joint":
         ids = c.order
-        cands = [candidate_plans(c.state_of(j), p.horizon, dyn) for j in ids]
+        cands = [
+            with_tail(*candidate_plans(c.state_of(j), p.horizon, dyn), p.tail, dyn) for j in ids
+        ]
         choice = joint_optimum(objective, cands, p.joint_max_candidates)
         mine = ids.index(c.id)
-        return Plan(tuple(int(a) for a in cands[mine][0][choice[mine]]))
+        return Plan(tuple(int(a) for a in cands[mine][0][choice[mine], : p.horizon]))
     A, states = candidate_plans(c.s, p.horizon, dyn)
-    fixed = c.fixed_poses()
-    best, values = best_response(objective, fixed, A, states)
+    # scored on the T poses and the tail's m more (planner.tail), given the peers' as long
+    fixed = c.fixed_poses(p.horizon + p.tail)
+    best, values = best_response(objective, fixed, *with_tail(A, states, p.tail, dyn))
     if p.search != "none" and c.method.search and values.max() <= p.tie_tol:
         # no plan reaches the belief within T steps: search over a longer horizon
         cs = _plan_search(c, A)

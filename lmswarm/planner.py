@@ -45,6 +45,25 @@ def candidate_plans(s: np.ndarray, T: int, cfg: DynamicsConfig) -> tuple[np.ndar
     return A[ok], states[ok]
 
 
+def with_tail(
+    A: np.ndarray, states: np.ndarray, m: int, cfg: DynamicsConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """Candidates ``A : (C, T)``, ``states : (C, T, 4)`` continued by ``m`` steps of straight
+    flight from each one's last state: keys ``(C, T + m)`` and states ``(C, T + m, 4)``.
+
+    The terminal continuation (``planner.tail``): the objective scores a plan's T poses and the
+    m poses it leaves the agent flying towards, so a plan's value includes where it ends. The
+    continuation is the one the peers' plans are padded with (``fixed_poses(T + m)``); its
+    keys are the actions (straight), so equal prefixes keep equal poses. ``m = 0`` returns the
+    inputs.
+    """
+    if m == 0:
+        return A, states
+    keys = np.concatenate([A, np.zeros((len(A), m), dtype=A.dtype)], axis=1)
+    tail = rollout(states[:, -1], keys[:, A.shape[1] :], cfg)
+    return keys, np.concatenate([states, tail], axis=1)
+
+
 def information_objective(
     model: SeekerModel, X: np.ndarray, W: np.ndarray, cfg: PlannerConfig, rng: np.random.Generator
 ) -> Objective:
@@ -53,7 +72,7 @@ def information_objective(
     def objective(fixed: np.ndarray, keys: np.ndarray, poses: np.ndarray) -> np.ndarray:
         if cfg.estimator == "exact":
             return exact_information(model, X, W, fixed, poses)
-        return rb_information(model, X, W, fixed, keys, poses, cfg.mi_samples, rng)
+        return rb_information(model, X, W, fixed, keys, poses, cfg.mi_samples, rng, tail=cfg.tail)
 
     return objective
 
