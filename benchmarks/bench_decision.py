@@ -6,6 +6,8 @@ lines: {"bench": "decision", "bits": K, "particles": 200, "median_ms": ...,
 "run_median_ms": ...}, the first figure on a belief warmed up for 30 steps *at that K* (the
 cost depends on how wide the cloud stays, so a belief from another K would mislead), the
 second the median over every decision of a full run (``--run-steps``, 100 by default) at K.
+``--tail`` lines: {"bench": "decision", "tail": m, "median_ms": ...}, the decision with
+``planner.tail = m`` on the belief and peers' plans the paper's planner (tail 0) flew to.
 ``--clock cpu`` times both figures in process CPU time (for a shared machine, where wall time
 measures the other users): ``median_ms`` by the benchmark's clock, ``run_median_ms`` from the
 agents' own CPU-time record of each decision (``AgentCore.decision_cpu``; with the wall clock,
@@ -37,9 +39,12 @@ from lmswarm.simulator import simulate  # noqa: E402
 CLOCKS = {"wall": time.perf_counter, "cpu": time.process_time}
 
 
-def _decision_ms(sc: Scenario, reps: int, warm_steps: int, clock=time.perf_counter) -> float:
-    """Median wall time of the last agent's decision on the belief after ``warm_steps``."""
-    res = simulate(sc.replace(scenario={"n_steps": warm_steps}), seed=1)
+def _decision_ms(
+    sc: Scenario, reps: int, warm_steps: int, clock=time.perf_counter, warm: Scenario | None = None
+) -> float:
+    """Median wall time of the last agent's decision on the belief after ``warm_steps`` (flown
+    by ``warm``, default ``sc``)."""
+    res = simulate((warm or sc).replace(scenario={"n_steps": warm_steps}), seed=1)
     last = res.states[-1]
     model, rng = SeekerModel(sc.seeker, sc.quantizer, sc.prior), np.random.default_rng(1)
     belief = ParticleFilter.from_cloud(
@@ -93,6 +98,16 @@ def bench(N: int, reps: int, clock=time.perf_counter, warm_steps: int = 30) -> d
     }
 
 
+def bench_tail(m: int, reps: int, clock=time.perf_counter, warm_steps: int = 30) -> dict:
+    """The decision with ``planner.tail = m``, on the belief the paper's planner flew to."""
+    sc = Scenario().replace(planner={"tail": m})
+    return {
+        "bench": "decision",
+        "tail": m,
+        "median_ms": _decision_ms(sc, reps, warm_steps, clock, Scenario()),
+    }
+
+
 def bench_bits(
     K: int, reps: int, run_steps: int, clock=time.perf_counter, warm_steps: int = 30
 ) -> dict:
@@ -119,12 +134,16 @@ def main() -> None:
     ap.add_argument("--reps", type=int, default=30)
     ap.add_argument("--run-steps", type=int, default=100, help="0 skips the full run")
     ap.add_argument("--clock", choices=sorted(CLOCKS), default="wall")
+    ap.add_argument("--tail", type=int, nargs="*", default=None, help="planner.tail values")
     a = ap.parse_args()
     clock = CLOCKS[a.clock]
-    if a.particles is None and a.bits is None:
+    if a.particles is None and a.bits is None and a.tail is None:
         a.particles = [200, 1000, 2000]
     for N in a.particles or []:
         row = bench(N, a.reps, clock)
+        print(json.dumps(row | {"clock": a.clock, "load1": os.getloadavg()[0]}), flush=True)
+    for m in a.tail or []:
+        row = bench_tail(m, a.reps, clock)
         print(json.dumps(row | {"clock": a.clock, "load1": os.getloadavg()[0]}), flush=True)
     for K in a.bits or []:
         row = bench_bits(K, a.reps, a.run_steps, clock)
