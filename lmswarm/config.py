@@ -177,6 +177,7 @@ class PlannerConfig:
     search_steps: int = 20  # macro-action length of the search objective, steps
     # m: jacobi / colored interact only with each agent's m nearest (either way); 0 = all
     neighbours: int = 0
+    tail: int = 0  # m: poses of straight flight scored after each plan's T (0: the paper's)
 
     def __post_init__(self) -> None:
         check(
@@ -207,6 +208,7 @@ class PlannerConfig:
             isinstance(self.search_steps, int) and 1 <= self.search_steps <= 200,
             "planner.search_steps must be 1..200",
         )
+        check(isinstance(self.tail, int) and 0 <= self.tail <= 12, "planner.tail must be 0..12")
         check(
             isinstance(self.plan_particles, int) and self.plan_particles >= 10,
             "planner.plan_particles must be >= 10",

@@ -69,6 +69,13 @@ FLAGS: tuple[Flag, ...] = (
     Flag("--agents", ("scenario", "agents"), "number of agents", int, "N"),
     Flag("--steps", ("scenario", "n_steps"), "number of steps", int, "K"),
     Flag("--horizon", ("planner", "horizon"), "planning horizon", int, "T"),
+    Flag(
+        "--tail",
+        ("planner", "tail"),
+        "poses of straight flight scored after each plan's T (0: the paper's planner)",
+        int,
+        "M",
+    ),
     Flag("--fov", ("seeker", "fov_deg"), "seeker half field of view, degrees", float, "DEG"),
     Flag("--bits", ("quantizer", "bits"), "quantizer bits per component", int, "K"),
     Flag(

@@ -147,6 +147,7 @@ def test_apply_factor_every_factor():
         "agents": 3,
         "coordination": "joint",
         "neighbours": 3,
+        "tail": 2,
         "method": "coverage",
         "particles": 60,
     }
@@ -163,6 +164,7 @@ def test_apply_factor_every_factor():
     assert sc.scenario.agents == 3
     assert (sc.planner.coordination, sc.planner.method) == ("joint", "coverage")
     assert sc.planner.neighbours == 3
+    assert sc.planner.tail == 2
     assert sc.filter.particles == 60
     with pytest.raises(ConfigError, match="unknown factor"):
         apply_factor(sc, net, "speed", 1.0)

@@ -193,6 +193,12 @@ _TABLE = (
         _scenario("planner", "neighbours"),
     ),
     Factor(
+        "tail",
+        int,
+        "planner.tail: poses of straight flight scored after each plan (0: the paper's)",
+        _scenario("planner", "tail"),
+    ),
+    Factor(
         "method",
         str,
         "planning method",
