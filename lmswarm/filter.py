@@ -33,6 +33,7 @@ resampled and moved. Counters:
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from scipy.special import logsumexp
@@ -47,6 +48,27 @@ _RESEED_PRIOR = 0.05  # share of the re-seeding candidates drawn from the prior 
 _RESEED_ROUNDS = 6  # population Monte Carlo rounds at most per re-seed
 _RESEED_ANCHORS = 4  # contradicting detections at most whose range bands seed candidates
 _RESEED_BAND = 4  # candidates from each detection's range band, in units of N
+_PRUNE_NATS = 40.0  # a candidate this far below a scored one's log-weight has weight < 5e-18
+_PRUNE_FIRST = 16  # newest measurements scored for every candidate before any is dropped
+_PRUNE_CHUNK = 32  # measurements per pruning step after that
+_PRUNE_REF = 8  # candidates scored in full to set the pruning reference
+
+
+class _Mixture(NamedTuple):
+    """The re-seed's proposal q (:meth:`ParticleFilter._defensive_candidates`): distinct
+    particles ``Zc : (K, 3)`` whitened (u - m) Linv^T and their copies, the whitening, the
+    range-band anchors ``(D, 4)``, log shares ``log_c`` (scales, prior, bands) and each
+    candidate's term of log q from its own kernel ``own : (M,)`` (-inf for the other
+    components)."""
+
+    Zc: np.ndarray
+    copies: np.ndarray
+    m: np.ndarray
+    Linv: np.ndarray
+    log_det: float
+    anchors: np.ndarray
+    log_c: np.ndarray
+    own: np.ndarray
 
 
 class ParticleFilter:
@@ -307,26 +329,23 @@ class ParticleFilter:
         Each round draws candidates from the mixture q(u) = sum_j c_j q_j(u) of: kernels
         N(u; u_n, (f_s h)^2 Sigma) around the current particles u_n (N candidates for each
         ``f_s`` in ``_RESEED_SCALES``), the uniform prior (a share ``_RESEED_PRIOR``), and for
-        each of the ``anchors : (D, 2)`` (the poses of the contradicting detections,
-        :meth:`_anchors`) the uniform density on the disk of radius range_max around it (N
-        candidates each), the only ground a detection leaves the emitter (eqs. 5, 8), which
-        the cloud may not reach at all (issue 12: a first detection after a cloud has
-        gathered where the swarm never flew). c_j is component j's share of the candidates.
-        Candidates are weighted w = prior * p(full history) / q (self-normalized importance
-        sampling: the target stays the exact posterior) and N of them resampled (population
-        Monte Carlo). Rounds repeat, up to ``_RESEED_ROUNDS``, until the candidates' ESS
-        reaches ``ess_threshold * N``; MH moves at the normal scale follow. The smallest scale
+        each of the ``anchors : (D, 4)`` (the contradicting detections, :meth:`_anchors`) its
+        range band (:meth:`_range_band`, ``_RESEED_BAND`` N candidates each), the only ground
+        a detection leaves the emitter (eqs. 5, 8), which the cloud may not reach at all
+        (issue 12: a first detection after a cloud has gathered where the swarm never flew).
+        c_j is component j's share of the candidates. Candidates are weighted w = prior *
+        p(full history) / q (self-normalized importance sampling: the target stays the exact
+        posterior; :meth:`_importance`) and N of them resampled (population Monte Carlo).
+        Rounds repeat, up to ``_RESEED_ROUNDS``, until the candidates' ESS reaches
+        ``ess_threshold * N``; MH moves at the normal scale follow. The smallest scale
         reproduces the cloud, the widest reaches a few hundred units when the cloud is a few
         units wide.
         """
         anchors = np.empty((0, 4)) if anchors is None else np.asarray(anchors).reshape(-1, 4)
         for _ in range(_RESEED_ROUNDS):
-            C, log_q = self._defensive_candidates(anchors)
-            llC = self.model.loglik(
-                self._from_u(C), self._poses, self._outcomes, self.cfg.lik_floor
-            )
-            self.X, self.ll = self._from_u(C), llC
-            self.lw = llC - log_q  # the prior is flat on the support: a constant
+            C, mix = self._defensive_candidates(anchors)
+            llC, lw = self._importance(C, mix)
+            self.X, self.ll, self.lw = self._from_u(C), llC, lw
             done = ess_of(self.lw) >= self.cfg.ess_threshold * self.N
             idx = self._resample(self.W, self.rng, self.N)
             self.X, self.ll, self.lw = self.X[idx], self.ll[idx], np.zeros(self.N)
@@ -334,14 +353,15 @@ class ParticleFilter:
                 break
         self._resample_move(np.zeros(self.N), 1.0, self._poses[:0], self._outcomes[:0])
 
-    def _defensive_candidates(self, anchors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Candidates ``C : (M, 3)`` in u-space from the mixture q of :meth:`_reseed`, log q(C)."""
+    def _defensive_candidates(self, anchors: np.ndarray) -> tuple[np.ndarray, _Mixture]:
+        """Candidates ``C : (M, 3)`` in u-space from the mixture q of :meth:`_reseed`, and q."""
         N, rng, a = self.N, self.rng, self.area
         U = self._to_u(self.X)
         Lc = np.linalg.cholesky(np.cov(U.T) + np.diag([1e-2, 1e-2, 1e-6]))
         S = len(_RESEED_SCALES)
         n_prior = max(1, round(_RESEED_PRIOR * N * S / (1.0 - _RESEED_PRIOR)))
-        kern = [U + f * self.h * rng.standard_normal(U.shape) @ Lc.T for f in _RESEED_SCALES]
+        E = [rng.standard_normal(U.shape) for _ in _RESEED_SCALES]  # whitened kernel steps
+        kern = [U + f * self.h * e @ Lc.T for f, e in zip(_RESEED_SCALES, E, strict=True)]
         prior_u = np.column_stack(
             [
                 rng.uniform(-a, a, n_prior),
@@ -351,23 +371,100 @@ class ParticleFilter:
         )
         bands = [self._range_band(c, _RESEED_BAND * N) for c in anchors]
         C = np.concatenate([*kern, prior_u, *bands])
-        C = C[self._in_support(C)]
-        log_la = -math.log(self._la[1] - self._la[0])
-        Z = (C[:, None, :] - U[None, :, :]) @ np.linalg.inv(Lc).T  # (M, N, 3) whitened
-        d2 = np.einsum("mnk,mnk->mn", Z, Z)
-        log_det = float(np.log(np.diag(Lc)).sum()) + 1.5 * math.log(2 * math.pi)
-        comp = [
-            logsumexp(-0.5 * d2 / (f * self.h) ** 2, axis=1)
-            - 3 * math.log(f * self.h)
-            - log_det
-            - math.log(N)
-            for f in _RESEED_SCALES
-        ]
-        comp.append(np.full(len(C), log_la - math.log((2 * a) ** 2)))  # the uniform prior
-        comp += [self._log_range_band(c, C) for c in anchors]
+        ok = self._in_support(C)
         counts = np.array([N] * S + [n_prior] + [_RESEED_BAND * N] * len(anchors), dtype=float)
-        log_q = logsumexp(np.column_stack(comp), axis=1, b=counts / counts.sum())
-        return C, log_q
+        # the kernels around copies of one particle are one kernel, weighted by the copies
+        Uc, n_copies = np.unique(U, axis=0, return_counts=True)
+        Linv = np.linalg.inv(Lc)
+        m = Uc.mean(axis=0)
+        log_det = float(np.log(np.diag(Lc)).sum()) + 1.5 * math.log(2 * math.pi)
+        log_c = np.log(counts / counts.sum())
+        # each kernel candidate's term of log q from the one particle it was drawn around:
+        # c_s / N N(c; u_n, (f_s h)^2 Sigma), whose whitened distance is f_s h |e|
+        own = np.full(len(C), -np.inf)
+        own[: S * N] = np.concatenate(
+            [
+                lc - 0.5 * np.einsum("nk,nk->n", e, e) - 3 * math.log(f * self.h)
+                for lc, f, e in zip(log_c, _RESEED_SCALES, E, strict=False)
+            ]
+        )
+        own[: S * N] -= log_det + math.log(N)
+        mix = _Mixture(
+            Zc=(Uc - m) @ Linv.T,
+            copies=n_copies.astype(float),
+            m=m,
+            Linv=Linv,
+            log_det=log_det,
+            anchors=anchors,
+            log_c=log_c,
+            own=own[ok],
+        )
+        return C[ok], mix
+
+    def _log_q(self, C: np.ndarray, mix: _Mixture, exact: bool = True) -> np.ndarray:
+        """log q(C) of the re-seed's mixture at ``C : (M, 3)`` (u-space), ``(M,)``; with
+        ``exact=False`` a lower bound that skips the kernels' O(M N) sum but for each kernel
+        candidate's own kernel (``mix.own``)."""
+        S, la = len(_RESEED_SCALES), self._la
+        log_prior = -math.log(la[1] - la[0]) - math.log((2 * self.area) ** 2)
+        comp = [np.full(len(C), mix.log_c[S] + log_prior)]  # the uniform prior
+        bands = zip(mix.log_c[S + 1 :], mix.anchors, strict=True)
+        comp += [lc + self._log_range_band(c, C) for lc, c in bands]
+        if not exact:
+            comp.append(mix.own)
+            return logsumexp(np.column_stack(comp), axis=1)
+        Z = (C - mix.m) @ mix.Linv.T  # whitened, (M, 3)
+        d2 = np.maximum(
+            np.einsum("mk,mk->m", Z, Z)[:, None]
+            + np.einsum("nk,nk->n", mix.Zc, mix.Zc)[None, :]
+            - 2.0 * Z @ mix.Zc.T,
+            0.0,
+        )  # (M, K) squared Mahalanobis distances to the distinct particles
+        d2min = d2.min(axis=1)
+        for lc, f in zip(mix.log_c[:S], _RESEED_SCALES, strict=True):
+            s2 = (f * self.h) ** 2
+            # log sum_u (copies_u / N) N(u; u_n, s2 Sigma), shifted by the nearest (no underflow)
+            tot = np.exp(-0.5 * (d2 - d2min[:, None]) / s2) @ mix.copies
+            comp.append(
+                lc
+                + np.log(tot)
+                - 0.5 * d2min / s2
+                - 3 * math.log(f * self.h)
+                - mix.log_det
+                - math.log(self.N)
+            )
+        return logsumexp(np.column_stack(comp), axis=1)
+
+    def _importance(self, C: np.ndarray, mix: _Mixture) -> tuple[np.ndarray, np.ndarray]:
+        """log p(history | C) and the importance log-weights lw = log p(history | C) - log q(C)
+        of candidates ``C : (M, 3)`` (the prior is flat on the support: a constant), ``(M,)``
+        each; -inf for the candidates whose weight is provably below e^-``_PRUNE_NATS`` of a
+        scored candidate's (their log-likelihood is then partial).
+
+        Every log p(o | r) is <= 0, so the history's newest measurements bound a candidate's
+        weight from above, with a lower bound of log q (:meth:`_log_q`, ``exact=False``): the
+        bound is tightened chunk by chunk (newest first), and a candidate is dropped as soon as
+        it falls ``_PRUNE_NATS`` below the full weight of the ``_PRUNE_REF`` best-bounded
+        candidates. Only survivors get the whole history and the exact O(M N) log q.
+        """
+        X, P, O, floor = self._from_u(C), self._poses, self._outcomes, self.cfg.lik_floor
+        B = O.size
+        cuts = [B, *range(B - _PRUNE_FIRST, 0, -_PRUNE_CHUNK)]
+        chunks = [slice(max(lo, 0), hi) for hi, lo in zip(cuts, [*cuts[1:], 0], strict=True)]
+        ll = self.model.loglik(X, P[chunks[0]], O[chunks[0]], floor)
+        lq_lo = self._log_q(C, mix, exact=False)
+        ref_idx = np.argsort(lq_lo - ll)[:_PRUNE_REF]
+        ref = ll[ref_idx] + self.model.loglik(
+            X[ref_idx], P[: chunks[0].start], O[: chunks[0].start], floor
+        )
+        lw_ref = float(np.max(ref - self._log_q(C[ref_idx], mix)))
+        alive = ll - lq_lo >= lw_ref - _PRUNE_NATS
+        for ch in chunks[1:]:
+            ll[alive] += self.model.loglik(X[alive], P[ch], O[ch], floor)
+            alive &= ll - lq_lo >= lw_ref - _PRUNE_NATS
+        lw = np.full(len(C), -np.inf)
+        lw[alive] = ll[alive] - self._log_q(C[alive], mix)
+        return ll, lw
 
     def _bisect(self, ll_new: np.ndarray, hi: float, thr: float) -> float:
         """Largest delta in (0, hi] with ESS(lw + delta ll_new) >= thr (bisection)."""

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from scipy import stats
+from scipy.special import logsumexp
 
 from lmswarm import streams
 from lmswarm.config import Scenario
@@ -253,6 +254,64 @@ def test_first_detection_beyond_the_cloud_is_resolved():
     assert pf.health() == {"floored": 1, "recoveries": 1, "unresolved": 0}
     assert np.hypot(*(pf.X[:, :2] - last[0, :2]).T).max() < sc.seeker.range_max
     assert pf.predictive_tail(last, o)[0] > sc.filter.recovery_p
+
+
+def test_reseed_weights_are_the_exhaustive_importance_weights():
+    """The re-seed's importance step (:meth:`ParticleFilter._importance`) on the recorded first
+    detection beyond the cloud (lossy-30 window-4 run, agent 0), from a cloud with copies:
+
+    * its mixture density equals the sum over every particle's kernel, copies included (the
+      direct O(M N) formula), with the uniform prior and the range band: exact, rtol 1e-9;
+    * the cheap bound (``exact=False``) is below it everywhere;
+    * a candidate it scores has the full history's log-likelihood and log-weight (to 1e-9),
+      and every candidate it drops is below the best full log-weight by ``_PRUNE_NATS``, its
+      partial log-likelihood above its full one (each log p(o | r) <= 0).
+    """
+    from lmswarm import filter as fl
+
+    d = np.load(_LOSSY)
+    sc = Scenario()
+    sk = _model(sc)
+    pf = ParticleFilter(sk, sc.filter, sc.prior, sc.dynamics.area, np.random.default_rng(3))
+    cut = np.cumsum(d["sizes"])[:-1]
+    batches = list(zip(np.split(d["poses"], cut), np.split(d["outcomes"], cut), strict=True))
+    for P, O in batches[:-1]:
+        pf.update(P, O.astype(np.int64))
+    P, O = batches[-1][0], batches[-1][1].astype(np.int64)
+    pf.X = pf.X[np.repeat(np.arange(pf.N // 2), 2)]  # every particle twice
+    pf._poses, pf._outcomes = np.concatenate([pf._poses, P]), np.concatenate([pf._outcomes, O])
+    anchors = pf._anchors(P, O)
+    assert len(anchors) == 1
+    C, mix = pf._defensive_candidates(anchors)
+    log_q = pf._log_q(C, mix)
+    # direct: the kernels around all N rows, (M, N, 3) offsets whitened by Sigma's Cholesky
+    U = pf._to_u(pf.X)
+    Z = np.einsum("mnk,jk->mnj", C[:, None, :] - U[None, :, :], mix.Linv)
+    d2 = np.sum(Z * Z, axis=-1)
+    S, N = len(fl._RESEED_SCALES), pf.N
+    comp = [
+        lc
+        + logsumexp(-0.5 * d2 / (f * pf.h) ** 2, axis=1)
+        - np.log(N)
+        - 3 * np.log(f * pf.h)
+        - mix.log_det
+        for lc, f in zip(mix.log_c[:S], fl._RESEED_SCALES, strict=True)
+    ]
+    la = pf._la
+    comp.append(np.full(len(C), mix.log_c[S] - np.log((la[1] - la[0]) * (2 * pf.area) ** 2)))
+    comp.append(mix.log_c[S + 1] + pf._log_range_band(anchors[0], C))
+    np.testing.assert_allclose(log_q, logsumexp(np.column_stack(comp), axis=1), rtol=1e-9)
+    assert np.all(pf._log_q(C, mix, exact=False) <= log_q + 1e-9)
+    ll, lw = pf._importance(C, mix)
+    ll_full = sk.loglik(pf._from_u(C), pf._poses, pf._outcomes, sc.filter.lik_floor)
+    lw_full = ll_full - log_q
+    kept = np.isfinite(lw)
+    assert 0 < kept.sum() < len(C)  # it drops some, and not all
+    np.testing.assert_allclose(ll[kept], ll_full[kept], rtol=1e-9)
+    np.testing.assert_allclose(lw[kept], lw_full[kept], rtol=1e-9, atol=1e-9)
+    assert lw_full[kept].max() == lw_full.max()
+    assert np.all(lw_full[~kept] < lw_full.max() - fl._PRUNE_NATS)
+    assert np.all(ll[~kept] >= ll_full[~kept] - 1e-9)
 
 
 @pytest.mark.parametrize("cell", [3, 5 * 16 + 3, 15 * 16])
