@@ -36,7 +36,6 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from scipy.special import logsumexp
 
 from lmswarm.config import FilterConfig, PriorConfig
 from lmswarm.metrics import gaussian_entropy
@@ -50,8 +49,27 @@ _RESEED_ANCHORS = 4  # contradicting detections at most whose range bands seed c
 _RESEED_BAND = 4  # candidates from each detection's range band, in units of N
 _PRUNE_NATS = 40.0  # a candidate this far below a scored one's log-weight has weight < 5e-18
 _PRUNE_FIRST = 16  # newest measurements scored for every candidate before any is dropped
-_PRUNE_CHUNK = 32  # measurements per pruning step after that
-_PRUNE_REF = 8  # candidates scored in full to set the pruning reference
+_PRUNE_GROWTH = 2.0  # each chunk of the re-seed's bounded log-likelihood twice the last
+_MH_CHUNKS = (32, 2.0)  # first chunk and growth of the MH moves' bounded log-likelihood
+_PRUNE_REF = 8  # candidates scored in full after each chunk, the pruning reference
+_KERNEL_BLOCK = 1 << 20  # candidate-particle pairs per block of the kernel sums
+
+
+def _newest_first(B: int, first: int, growth: float):
+    """Slices of a history of ``B`` measurements, newest first: ``first`` of them, then
+    chunks each ``growth`` times longer than the last (a bound is checked after each)."""
+    hi, size = B, float(first)
+    while hi > 0:
+        yield slice(max(hi - int(size), 0), hi)
+        hi, size = hi - int(size), size * growth
+
+
+def _log_sum_exp(A: np.ndarray) -> np.ndarray:
+    """log sum_j exp(A[:, j]) of ``A : (M, J)``, ``(M,)`` (rows of -inf give -inf)."""
+    a = np.max(A, axis=1)
+    a = np.where(np.isfinite(a), a, 0.0)
+    with np.errstate(divide="ignore"):
+        return np.log(np.exp(A - a[:, None]).sum(axis=1)) + a
 
 
 class _Mixture(NamedTuple):
@@ -412,28 +430,29 @@ class ParticleFilter:
         comp += [lc + self._log_range_band(c, C) for lc, c in bands]
         if not exact:
             comp.append(mix.own)
-            return logsumexp(np.column_stack(comp), axis=1)
+            return _log_sum_exp(np.column_stack(comp))
         Z = (C - mix.m) @ mix.Linv.T  # whitened, (M, 3)
-        d2 = np.maximum(
-            np.einsum("mk,mk->m", Z, Z)[:, None]
-            + np.einsum("nk,nk->n", mix.Zc, mix.Zc)[None, :]
-            - 2.0 * Z @ mix.Zc.T,
-            0.0,
-        )  # (M, K) squared Mahalanobis distances to the distinct particles
-        d2min = d2.min(axis=1)
-        for lc, f in zip(mix.log_c[:S], _RESEED_SCALES, strict=True):
-            s2 = (f * self.h) ** 2
-            # log sum_u (copies_u / N) N(u; u_n, s2 Sigma), shifted by the nearest (no underflow)
-            tot = np.exp(-0.5 * (d2 - d2min[:, None]) / s2) @ mix.copies
-            comp.append(
-                lc
-                + np.log(tot)
-                - 0.5 * d2min / s2
-                - 3 * math.log(f * self.h)
-                - mix.log_det
-                - math.log(self.N)
-            )
-        return logsumexp(np.column_stack(comp), axis=1)
+        zz, zc = np.einsum("mk,mk->m", Z, Z), np.einsum("nk,nk->n", mix.Zc, mix.Zc)
+        kern = np.empty((len(C), S))  # log sum_u copies_u exp(-d2 / (2 s2)) per scale
+        step = max(1, _KERNEL_BLOCK // max(1, len(zc)))
+        for i in range(0, len(C), step):  # blocks of candidates: (block, K) arrays at most
+            # A = -(d2 - d2min) <= 0, d2 the squared Mahalanobis distance to each distinct
+            # particle and d2min the nearest's (the shift keeps the largest term at 1)
+            A = Z[i : i + step] @ mix.Zc.T
+            A *= 2.0
+            A -= zc
+            A -= zz[i : i + step, None]
+            d2min = -A.max(axis=1)
+            A += d2min[:, None]
+            np.minimum(A, 0.0, out=A)
+            E = np.empty_like(A)
+            for j, f in enumerate(_RESEED_SCALES):
+                np.exp(np.multiply(A, 0.5 / (f * self.h) ** 2, out=E), out=E)
+                kern[i : i + step, j] = np.log(E @ mix.copies) - 0.5 * d2min / (f * self.h) ** 2
+        for j, (lc, f) in enumerate(zip(mix.log_c[:S], _RESEED_SCALES, strict=True)):
+            # c_s sum_u (copies_u / N) N(u; u_n, (f_s h)^2 Sigma)
+            comp.append(lc + kern[:, j] - 3 * math.log(f * self.h) - mix.log_det - math.log(self.N))
+        return _log_sum_exp(np.column_stack(comp))
 
     def _importance(self, C: np.ndarray, mix: _Mixture) -> tuple[np.ndarray, np.ndarray]:
         """log p(history | C) and the importance log-weights lw = log p(history | C) - log q(C)
@@ -443,28 +462,47 @@ class ParticleFilter:
 
         Every log p(o | r) is <= 0, so the history's newest measurements bound a candidate's
         weight from above, with a lower bound of log q (:meth:`_log_q`, ``exact=False``): the
-        bound is tightened chunk by chunk (newest first), and a candidate is dropped as soon as
-        it falls ``_PRUNE_NATS`` below the full weight of the ``_PRUNE_REF`` best-bounded
-        candidates. Only survivors get the whole history and the exact O(M N) log q.
+        bound is tightened chunk by chunk (newest first, :func:`_newest_first`); after each
+        chunk the ``_PRUNE_REF`` best-bounded candidates get the whole history and the exact
+        log q (the reference: the best full log-weight so far), and a candidate is dropped as
+        soon as its bound falls ``_PRUNE_NATS`` below the reference. Only survivors get the
+        whole history and the exact O(M N) log q.
         """
         X, P, O, floor = self._from_u(C), self._poses, self._outcomes, self.cfg.lik_floor
-        B = O.size
-        cuts = [B, *range(B - _PRUNE_FIRST, 0, -_PRUNE_CHUNK)]
-        chunks = [slice(max(lo, 0), hi) for hi, lo in zip(cuts, [*cuts[1:], 0], strict=True)]
-        ll = self.model.loglik(X, P[chunks[0]], O[chunks[0]], floor)
         lq_lo = self._log_q(C, mix, exact=False)
-        ref_idx = np.argsort(lq_lo - ll)[:_PRUNE_REF]
-        ref = ll[ref_idx] + self.model.loglik(
-            X[ref_idx], P[: chunks[0].start], O[: chunks[0].start], floor
-        )
-        lw_ref = float(np.max(ref - self._log_q(C[ref_idx], mix)))
-        alive = ll - lq_lo >= lw_ref - _PRUNE_NATS
-        for ch in chunks[1:]:
-            ll[alive] += self.model.loglik(X[alive], P[ch], O[ch], floor)
+        ll = np.zeros(len(C))
+        alive = np.ones(len(C), dtype=bool)
+        done = np.zeros(len(C), dtype=bool)  # ll is the whole history's
+        lw_ref = -np.inf  # the best full log-weight so far
+        for ch in _newest_first(O.size, _PRUNE_FIRST, _PRUNE_GROWTH):
+            if not np.any(run := alive & ~done):
+                break
+            ll[run] += self.model.loglik(X[run], P[ch], O[ch], floor)
+            # the best-bounded running candidates get the whole history: the reference
+            top = np.flatnonzero(run)[np.argsort(lq_lo[run] - ll[run])[:_PRUNE_REF]]
+            ll[top] += self.model.loglik(X[top], P[: ch.start], O[: ch.start], floor)
+            done[top] = True
+            lw_ref = max(lw_ref, float(np.max(ll[top] - self._log_q(C[top], mix))))
             alive &= ll - lq_lo >= lw_ref - _PRUNE_NATS
         lw = np.full(len(C), -np.inf)
         lw[alive] = ll[alive] - self._log_q(C[alive], mix)
         return ll, lw
+
+    def _history_loglik(
+        self, X: np.ndarray, t: np.ndarray, end: int | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """sum_m log max(p(o_m | r_n), floor) over the history's first ``end`` measurements
+        for ``X : (n, 3)``, newest first in chunks (:func:`_newest_first`), and which rows kept it
+        at or above ``t : (n,)``: each term is <= 0, so a row is dropped (its sum left partial,
+        an upper bound of the full one) once its partial sum falls below its ``t``."""
+        P, O, floor = self._poses, self._outcomes, self.cfg.lik_floor
+        ll, alive = np.zeros(len(X)), np.ones(len(X), dtype=bool)
+        for ch in _newest_first(O.size if end is None else end, *_MH_CHUNKS):
+            if not alive.any():
+                break
+            ll[alive] += self.model.loglik(X[alive], P[ch], O[ch], floor)
+            alive &= ll >= t
+        return ll, alive
 
     def _bisect(self, ll_new: np.ndarray, hi: float, thr: float) -> float:
         """Largest delta in (0, hi] with ESS(lw + delta ll_new) >= thr (bisection)."""
@@ -499,15 +537,20 @@ class ParticleFilter:
             Up = U + h * self.rng.standard_normal(U.shape) @ Lc.T
             ok = self._in_support(Up)
             Xp = self._from_u(Up)
+            log_u = np.log(self.rng.random(self.N))
             llp = np.full(self.N, -np.inf)
             llnp = np.zeros(self.N)
+            acc = np.zeros(self.N, dtype=bool)
             if ok.any():
                 Xo = Xp[ok]
-                llp[ok] = self.model.loglik(Xo, self._poses, self._outcomes, self.cfg.lik_floor)
                 if outcomes.size:
                     llnp[ok] = self.model.loglik(Xo, poses, outcomes, self.cfg.lik_floor)
-            log_ratio = (llp + phi * llnp) - (self.ll + phi * ll_new)
-            acc = np.log(self.rng.random(self.N)) < log_ratio  # MH test, symmetric proposal
+                # MH test (symmetric proposal): accept when log u < (llp + phi llnp) - (ll +
+                # phi ll_new); llp only falls as measurements add up, so a proposal below
+                # the bar is rejected before the whole history is scored
+                t = log_u + self.ll + phi * (ll_new - llnp)
+                llp[ok], acc[ok] = self._history_loglik(Xo, t[ok])
+                acc &= llp > t
             U[acc], self.ll[acc], ll_new[acc] = Up[acc], llp[acc], llnp[acc]
             self.n_moves += 1
             rate = float(acc.mean())
