@@ -265,7 +265,9 @@ def test_reseed_weights_are_the_exhaustive_importance_weights():
     * the cheap bound (``exact=False``) is below it everywhere;
     * a candidate it scores has the full history's log-likelihood and log-weight (to 1e-9),
       and every candidate it drops is below the best full log-weight by ``_PRUNE_NATS``, its
-      partial log-likelihood above its full one (each log p(o | r) <= 0).
+      partial log-likelihood above its full one (each log p(o | r) <= 0);
+    * the MH moves' bounded log-likelihood keeps a row exactly when its full sum reaches its
+      bar, with the full sum.
     """
     from lmswarm import filter as fl
 
@@ -312,6 +314,13 @@ def test_reseed_weights_are_the_exhaustive_importance_weights():
     assert lw_full[kept].max() == lw_full.max()
     assert np.all(lw_full[~kept] < lw_full.max() - fl._PRUNE_NATS)
     assert np.all(ll[~kept] >= ll_full[~kept] - 1e-9)
+    # the MH moves' bounded log-likelihood: a row is kept iff its full sum reaches its bar
+    t = ll_full + np.random.default_rng(4).normal(0.0, 5.0, len(C))
+    ll_b, ok = pf._history_loglik(pf._from_u(C), t)
+    assert 0 < ok.sum() < len(C)
+    np.testing.assert_array_equal(ok, ll_full >= t)
+    np.testing.assert_allclose(ll_b[ok], ll_full[ok], rtol=1e-9)
+    assert np.all(ll_b[~ok] >= ll_full[~ok] - 1e-9)
 
 
 @pytest.mark.parametrize("cell", [3, 5 * 16 + 3, 15 * 16])
