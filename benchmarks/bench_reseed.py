@@ -11,7 +11,8 @@ Prints one JSON object per line, every time in process CPU time (the machine is 
   agent ``--agent`` fused in that run, replayed into a filter of N particles drawn from the
   agent's own stream, then re-seeded on the batch that re-seeded the first time at the
   scenario's N (forced, so every N re-seeds the same data; median and max of ``--reps``
-  re-seeds from the same state) and whether ``update`` re-seeded by itself at N.
+  re-seeds from the same state, with each one's population Monte Carlo rounds) and whether
+  ``update`` re-seeded by itself at N.
 
 BLAS runs one thread, as in ``lmswarm`` runs.
 """
@@ -105,7 +106,7 @@ def reseed_vs_n(sc: Scenario, seed: int, agent: int, batches: list, j: int, N: i
     for P, O in batches[:j]:
         pf.update(P, O)
     P, O = batches[j]
-    times, reseeded = [], 0
+    times, rounds, reseeded = [], [], 0
     for r in range(reps):
         q = copy.deepcopy(pf)
         q.rng = np.random.default_rng(r)
@@ -114,9 +115,17 @@ def reseed_vs_n(sc: Scenario, seed: int, agent: int, batches: list, j: int, N: i
         q = copy.deepcopy(pf)
         q.rng = np.random.default_rng(r)
         q._poses, q._outcomes = np.concatenate([q._poses, P]), np.concatenate([q._outcomes, O])
+        n, importance = [0], q._importance
+
+        def counted(C, mix, n=n, importance=importance):
+            n[0] += 1
+            return importance(C, mix)
+
+        q._importance = counted  # one call per population Monte Carlo round
         c0 = time.process_time()
         q._reseed(q._anchors(P, O))
         times.append(time.process_time() - c0)
+        rounds.append(n[0])
     return {
         "bench": "reseed_vs_N",
         "particles": N,
@@ -125,6 +134,7 @@ def reseed_vs_n(sc: Scenario, seed: int, agent: int, batches: list, j: int, N: i
         "history": int(q._outcomes.size),
         "median_cpu_s": round(float(np.median(times)), 4),
         "max_cpu_s": round(max(times), 4),
+        "rounds": rounds,
         "update_reseeded": f"{reseeded}/{reps}",
     }
 

@@ -28,6 +28,12 @@ history) / q (importance sampling, so the target is still the exact posterior), 
 resampled and moved. Counters:
 ``n_floored`` measurements floored for every particle, ``n_recoveries`` re-seeds,
 ``n_unresolved`` re-seeds after which a measurement still contradicted the cloud.
+
+Cost (the swarm's round deadline): every log p(o | r) is <= 0, so the newest measurements
+bound a log-likelihood from above; the re-seed scores the whole history only for the
+candidates whose importance weight can matter (:meth:`ParticleFilter._importance`), and an MH
+move stops scoring a proposal once it is below the acceptance bar. Neither changes a draw or
+a decision.
 """
 
 from __future__ import annotations
@@ -403,7 +409,7 @@ class ParticleFilter:
         own[: S * N] = np.concatenate(
             [
                 lc - 0.5 * np.einsum("nk,nk->n", e, e) - 3 * math.log(f * self.h)
-                for lc, f, e in zip(log_c, _RESEED_SCALES, E, strict=False)
+                for lc, f, e in zip(log_c[:S], _RESEED_SCALES, E, strict=True)
             ]
         )
         own[: S * N] -= log_det + math.log(N)
