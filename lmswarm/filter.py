@@ -28,14 +28,20 @@ history) / q (importance sampling, so the target is still the exact posterior), 
 resampled and moved. Counters:
 ``n_floored`` measurements floored for every particle, ``n_recoveries`` re-seeds,
 ``n_unresolved`` re-seeds after which a measurement still contradicted the cloud.
+
+Cost (the swarm's round deadline): every log p(o | r) is <= 0, so the newest measurements
+bound a log-likelihood from above; the re-seed scores the whole history only for the
+candidates whose importance weight can matter (:meth:`ParticleFilter._importance`), and an MH
+move stops scoring a proposal once it is below the acceptance bar. Neither changes a draw or
+a decision.
 """
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
-from scipy.special import logsumexp
 
 from lmswarm.config import FilterConfig, PriorConfig
 from lmswarm.metrics import gaussian_entropy
@@ -47,6 +53,46 @@ _RESEED_PRIOR = 0.05  # share of the re-seeding candidates drawn from the prior 
 _RESEED_ROUNDS = 6  # population Monte Carlo rounds at most per re-seed
 _RESEED_ANCHORS = 4  # contradicting detections at most whose range bands seed candidates
 _RESEED_BAND = 4  # candidates from each detection's range band, in units of N
+_PRUNE_NATS = 40.0  # a candidate this far below a scored one's log-weight has weight < 5e-18
+_PRUNE_FIRST = 16  # newest measurements scored for every candidate before any is dropped
+_PRUNE_GROWTH = 2.0  # each chunk of the re-seed's bounded log-likelihood twice the last
+_MH_CHUNKS = (32, 2.0)  # first chunk and growth of the MH moves' bounded log-likelihood
+_PRUNE_REF = 8  # candidates scored in full after each chunk, the pruning reference
+_KERNEL_BLOCK = 1 << 20  # candidate-particle pairs per block of the kernel sums
+
+
+def _newest_first(B: int, first: int, growth: float):
+    """Slices of a history of ``B`` measurements, newest first: ``first`` of them, then
+    chunks each ``growth`` times longer than the last (a bound is checked after each)."""
+    hi, size = B, float(first)
+    while hi > 0:
+        yield slice(max(hi - int(size), 0), hi)
+        hi, size = hi - int(size), size * growth
+
+
+def _log_sum_exp(A: np.ndarray) -> np.ndarray:
+    """log sum_j exp(A[:, j]) of ``A : (M, J)``, ``(M,)`` (rows of -inf give -inf)."""
+    a = np.max(A, axis=1)
+    a = np.where(np.isfinite(a), a, 0.0)
+    with np.errstate(divide="ignore"):
+        return np.log(np.exp(A - a[:, None]).sum(axis=1)) + a
+
+
+class _Mixture(NamedTuple):
+    """The re-seed's proposal q (:meth:`ParticleFilter._defensive_candidates`): distinct
+    particles ``Zc : (K, 3)`` whitened (u - m) Linv^T and their copies, the whitening, the
+    range-band anchors ``(D, 4)``, log shares ``log_c`` (scales, prior, bands) and each
+    candidate's term of log q from its own kernel ``own : (M,)`` (-inf for the other
+    components)."""
+
+    Zc: np.ndarray
+    copies: np.ndarray
+    m: np.ndarray
+    Linv: np.ndarray
+    log_det: float
+    anchors: np.ndarray
+    log_c: np.ndarray
+    own: np.ndarray
 
 
 class ParticleFilter:
@@ -307,26 +353,23 @@ class ParticleFilter:
         Each round draws candidates from the mixture q(u) = sum_j c_j q_j(u) of: kernels
         N(u; u_n, (f_s h)^2 Sigma) around the current particles u_n (N candidates for each
         ``f_s`` in ``_RESEED_SCALES``), the uniform prior (a share ``_RESEED_PRIOR``), and for
-        each of the ``anchors : (D, 2)`` (the poses of the contradicting detections,
-        :meth:`_anchors`) the uniform density on the disk of radius range_max around it (N
-        candidates each), the only ground a detection leaves the emitter (eqs. 5, 8), which
-        the cloud may not reach at all (issue 12: a first detection after a cloud has
-        gathered where the swarm never flew). c_j is component j's share of the candidates.
-        Candidates are weighted w = prior * p(full history) / q (self-normalized importance
-        sampling: the target stays the exact posterior) and N of them resampled (population
-        Monte Carlo). Rounds repeat, up to ``_RESEED_ROUNDS``, until the candidates' ESS
-        reaches ``ess_threshold * N``; MH moves at the normal scale follow. The smallest scale
+        each of the ``anchors : (D, 4)`` (the contradicting detections, :meth:`_anchors`) its
+        range band (:meth:`_range_band`, ``_RESEED_BAND`` N candidates each), the only ground
+        a detection leaves the emitter (eqs. 5, 8), which the cloud may not reach at all
+        (issue 12: a first detection after a cloud has gathered where the swarm never flew).
+        c_j is component j's share of the candidates. Candidates are weighted w = prior *
+        p(full history) / q (self-normalized importance sampling: the target stays the exact
+        posterior; :meth:`_importance`) and N of them resampled (population Monte Carlo).
+        Rounds repeat, up to ``_RESEED_ROUNDS``, until the candidates' ESS reaches
+        ``ess_threshold * N``; MH moves at the normal scale follow. The smallest scale
         reproduces the cloud, the widest reaches a few hundred units when the cloud is a few
         units wide.
         """
         anchors = np.empty((0, 4)) if anchors is None else np.asarray(anchors).reshape(-1, 4)
         for _ in range(_RESEED_ROUNDS):
-            C, log_q = self._defensive_candidates(anchors)
-            llC = self.model.loglik(
-                self._from_u(C), self._poses, self._outcomes, self.cfg.lik_floor
-            )
-            self.X, self.ll = self._from_u(C), llC
-            self.lw = llC - log_q  # the prior is flat on the support: a constant
+            C, mix = self._defensive_candidates(anchors)
+            llC, lw = self._importance(C, mix)
+            self.X, self.ll, self.lw = self._from_u(C), llC, lw
             done = ess_of(self.lw) >= self.cfg.ess_threshold * self.N
             idx = self._resample(self.W, self.rng, self.N)
             self.X, self.ll, self.lw = self.X[idx], self.ll[idx], np.zeros(self.N)
@@ -334,14 +377,15 @@ class ParticleFilter:
                 break
         self._resample_move(np.zeros(self.N), 1.0, self._poses[:0], self._outcomes[:0])
 
-    def _defensive_candidates(self, anchors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Candidates ``C : (M, 3)`` in u-space from the mixture q of :meth:`_reseed`, log q(C)."""
+    def _defensive_candidates(self, anchors: np.ndarray) -> tuple[np.ndarray, _Mixture]:
+        """Candidates ``C : (M, 3)`` in u-space from the mixture q of :meth:`_reseed`, and q."""
         N, rng, a = self.N, self.rng, self.area
         U = self._to_u(self.X)
         Lc = np.linalg.cholesky(np.cov(U.T) + np.diag([1e-2, 1e-2, 1e-6]))
         S = len(_RESEED_SCALES)
         n_prior = max(1, round(_RESEED_PRIOR * N * S / (1.0 - _RESEED_PRIOR)))
-        kern = [U + f * self.h * rng.standard_normal(U.shape) @ Lc.T for f in _RESEED_SCALES]
+        E = [rng.standard_normal(U.shape) for _ in _RESEED_SCALES]  # whitened kernel steps
+        kern = [U + f * self.h * e @ Lc.T for f, e in zip(_RESEED_SCALES, E, strict=True)]
         prior_u = np.column_stack(
             [
                 rng.uniform(-a, a, n_prior),
@@ -351,23 +395,120 @@ class ParticleFilter:
         )
         bands = [self._range_band(c, _RESEED_BAND * N) for c in anchors]
         C = np.concatenate([*kern, prior_u, *bands])
-        C = C[self._in_support(C)]
-        log_la = -math.log(self._la[1] - self._la[0])
-        Z = (C[:, None, :] - U[None, :, :]) @ np.linalg.inv(Lc).T  # (M, N, 3) whitened
-        d2 = np.einsum("mnk,mnk->mn", Z, Z)
-        log_det = float(np.log(np.diag(Lc)).sum()) + 1.5 * math.log(2 * math.pi)
-        comp = [
-            logsumexp(-0.5 * d2 / (f * self.h) ** 2, axis=1)
-            - 3 * math.log(f * self.h)
-            - log_det
-            - math.log(N)
-            for f in _RESEED_SCALES
-        ]
-        comp.append(np.full(len(C), log_la - math.log((2 * a) ** 2)))  # the uniform prior
-        comp += [self._log_range_band(c, C) for c in anchors]
+        ok = self._in_support(C)
         counts = np.array([N] * S + [n_prior] + [_RESEED_BAND * N] * len(anchors), dtype=float)
-        log_q = logsumexp(np.column_stack(comp), axis=1, b=counts / counts.sum())
-        return C, log_q
+        # the kernels around copies of one particle are one kernel, weighted by the copies
+        Uc, n_copies = np.unique(U, axis=0, return_counts=True)
+        Linv = np.linalg.inv(Lc)
+        m = Uc.mean(axis=0)
+        log_det = float(np.log(np.diag(Lc)).sum()) + 1.5 * math.log(2 * math.pi)
+        log_c = np.log(counts / counts.sum())
+        # each kernel candidate's term of log q from the one particle it was drawn around:
+        # c_s / N N(c; u_n, (f_s h)^2 Sigma), whose whitened distance is f_s h |e|
+        own = np.full(len(C), -np.inf)
+        own[: S * N] = np.concatenate(
+            [
+                lc - 0.5 * np.einsum("nk,nk->n", e, e) - 3 * math.log(f * self.h)
+                for lc, f, e in zip(log_c[:S], _RESEED_SCALES, E, strict=True)
+            ]
+        )
+        own[: S * N] -= log_det + math.log(N)
+        mix = _Mixture(
+            Zc=(Uc - m) @ Linv.T,
+            copies=n_copies.astype(float),
+            m=m,
+            Linv=Linv,
+            log_det=log_det,
+            anchors=anchors,
+            log_c=log_c,
+            own=own[ok],
+        )
+        return C[ok], mix
+
+    def _log_q(self, C: np.ndarray, mix: _Mixture, exact: bool = True) -> np.ndarray:
+        """log q(C) of the re-seed's mixture at ``C : (M, 3)`` (u-space), ``(M,)``; with
+        ``exact=False`` a lower bound that skips the kernels' O(M N) sum but for each kernel
+        candidate's own kernel (``mix.own``)."""
+        S, la = len(_RESEED_SCALES), self._la
+        log_prior = -math.log(la[1] - la[0]) - math.log((2 * self.area) ** 2)
+        comp = [np.full(len(C), mix.log_c[S] + log_prior)]  # the uniform prior
+        bands = zip(mix.log_c[S + 1 :], mix.anchors, strict=True)
+        comp += [lc + self._log_range_band(c, C) for lc, c in bands]
+        if not exact:
+            comp.append(mix.own)
+            return _log_sum_exp(np.column_stack(comp))
+        Z = (C - mix.m) @ mix.Linv.T  # whitened, (M, 3)
+        zz, zc = np.einsum("mk,mk->m", Z, Z), np.einsum("nk,nk->n", mix.Zc, mix.Zc)
+        kern = np.empty((len(C), S))  # log sum_u copies_u exp(-d2 / (2 s2)) per scale
+        step = max(1, _KERNEL_BLOCK // max(1, len(zc)))
+        for i in range(0, len(C), step):  # blocks of candidates: (block, K) arrays at most
+            # A = -(d2 - d2min) <= 0, d2 the squared Mahalanobis distance to each distinct
+            # particle and d2min the nearest's (the shift keeps the largest term at 1)
+            A = Z[i : i + step] @ mix.Zc.T
+            A *= 2.0
+            A -= zc
+            A -= zz[i : i + step, None]
+            d2min = -A.max(axis=1)
+            A += d2min[:, None]
+            np.minimum(A, 0.0, out=A)
+            E = np.empty_like(A)
+            for j, f in enumerate(_RESEED_SCALES):
+                np.exp(np.multiply(A, 0.5 / (f * self.h) ** 2, out=E), out=E)
+                kern[i : i + step, j] = np.log(E @ mix.copies) - 0.5 * d2min / (f * self.h) ** 2
+        for j, (lc, f) in enumerate(zip(mix.log_c[:S], _RESEED_SCALES, strict=True)):
+            # c_s sum_u (copies_u / N) N(u; u_n, (f_s h)^2 Sigma)
+            comp.append(lc + kern[:, j] - 3 * math.log(f * self.h) - mix.log_det - math.log(self.N))
+        return _log_sum_exp(np.column_stack(comp))
+
+    def _importance(self, C: np.ndarray, mix: _Mixture) -> tuple[np.ndarray, np.ndarray]:
+        """log p(history | C) and the importance log-weights lw = log p(history | C) - log q(C)
+        of candidates ``C : (M, 3)`` (the prior is flat on the support: a constant), ``(M,)``
+        each; -inf for the candidates whose weight is provably below e^-``_PRUNE_NATS`` of a
+        scored candidate's (their log-likelihood is then partial).
+
+        Every log p(o | r) is <= 0, so the history's newest measurements bound a candidate's
+        weight from above, with a lower bound of log q (:meth:`_log_q`, ``exact=False``): the
+        bound is tightened chunk by chunk (newest first, :func:`_newest_first`); after each
+        chunk the ``_PRUNE_REF`` best-bounded candidates get the whole history and the exact
+        log q (the reference: the best full log-weight so far), and a candidate is dropped as
+        soon as its bound falls ``_PRUNE_NATS`` below the reference. Only survivors get the
+        whole history and the exact O(M N) log q.
+        """
+        X, P, O, floor = self._from_u(C), self._poses, self._outcomes, self.cfg.lik_floor
+        lq_lo = self._log_q(C, mix, exact=False)
+        ll = np.zeros(len(C))
+        alive = np.ones(len(C), dtype=bool)
+        done = np.zeros(len(C), dtype=bool)  # ll is the whole history's
+        lw_ref = -np.inf  # the best full log-weight so far
+        for ch in _newest_first(O.size, _PRUNE_FIRST, _PRUNE_GROWTH):
+            if not np.any(run := alive & ~done):
+                break
+            ll[run] += self.model.loglik(X[run], P[ch], O[ch], floor)
+            # the best-bounded running candidates get the whole history: the reference
+            top = np.flatnonzero(run)[np.argsort(lq_lo[run] - ll[run])[:_PRUNE_REF]]
+            ll[top] += self.model.loglik(X[top], P[: ch.start], O[: ch.start], floor)
+            done[top] = True
+            lw_ref = max(lw_ref, float(np.max(ll[top] - self._log_q(C[top], mix))))
+            alive &= ll - lq_lo >= lw_ref - _PRUNE_NATS
+        lw = np.full(len(C), -np.inf)
+        lw[alive] = ll[alive] - self._log_q(C[alive], mix)
+        return ll, lw
+
+    def _history_loglik(
+        self, X: np.ndarray, t: np.ndarray, end: int | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """sum_m log max(p(o_m | r_n), floor) over the history's first ``end`` measurements
+        for ``X : (n, 3)``, newest first in chunks (:func:`_newest_first`), and which rows kept it
+        at or above ``t : (n,)``: each term is <= 0, so a row is dropped (its sum left partial,
+        an upper bound of the full one) once its partial sum falls below its ``t``."""
+        P, O, floor = self._poses, self._outcomes, self.cfg.lik_floor
+        ll, alive = np.zeros(len(X)), np.ones(len(X), dtype=bool)
+        for ch in _newest_first(O.size if end is None else end, *_MH_CHUNKS):
+            if not alive.any():
+                break
+            ll[alive] += self.model.loglik(X[alive], P[ch], O[ch], floor)
+            alive &= ll >= t
+        return ll, alive
 
     def _bisect(self, ll_new: np.ndarray, hi: float, thr: float) -> float:
         """Largest delta in (0, hi] with ESS(lw + delta ll_new) >= thr (bisection)."""
@@ -402,15 +543,20 @@ class ParticleFilter:
             Up = U + h * self.rng.standard_normal(U.shape) @ Lc.T
             ok = self._in_support(Up)
             Xp = self._from_u(Up)
+            log_u = np.log(self.rng.random(self.N))
             llp = np.full(self.N, -np.inf)
             llnp = np.zeros(self.N)
+            acc = np.zeros(self.N, dtype=bool)
             if ok.any():
                 Xo = Xp[ok]
-                llp[ok] = self.model.loglik(Xo, self._poses, self._outcomes, self.cfg.lik_floor)
                 if outcomes.size:
                     llnp[ok] = self.model.loglik(Xo, poses, outcomes, self.cfg.lik_floor)
-            log_ratio = (llp + phi * llnp) - (self.ll + phi * ll_new)
-            acc = np.log(self.rng.random(self.N)) < log_ratio  # MH test, symmetric proposal
+                # MH test (symmetric proposal): accept when log u < (llp + phi llnp) - (ll +
+                # phi ll_new); llp only falls as measurements add up, so a proposal below
+                # the bar is rejected before the whole history is scored
+                t = log_u + self.ll + phi * (ll_new - llnp)
+                llp[ok], acc[ok] = self._history_loglik(Xo, t[ok])
+                acc &= llp > t
             U[acc], self.ll[acc], ll_new[acc] = Up[acc], llp[acc], llnp[acc]
             self.n_moves += 1
             rate = float(acc.mean())
