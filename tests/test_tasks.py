@@ -32,6 +32,40 @@ if __name__ == "__main__":
 """
 
 
+def _workers(pid: int) -> list[int]:
+    kids = Path(f"/proc/{pid}/task/{pid}/children")
+    return [int(k) for k in kids.read_text().split()] if kids.exists() else []
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def test_workers_die_with_a_killed_parent(tmp_path):
+    """SIGKILL to the parent (a crash): its workers get the parent-death signal and end (they
+    used to catch it as a KeyboardInterrupt inside the task and then wait forever on their
+    queue, orphaned)."""
+    script = tmp_path / "run.py"
+    script.write_text(SCRIPT.format(root=str(ROOT), out=str(tmp_path)))
+    p = subprocess.Popen([sys.executable, str(script)], stderr=subprocess.DEVNULL)
+    try:
+        end = time.monotonic() + 60
+        while len(list(tmp_path.glob("started-*"))) < 2 and time.monotonic() < end:
+            time.sleep(0.05)
+        kids = _workers(p.pid)
+        assert len(kids) == 2
+    finally:
+        p.kill()
+        p.wait()
+    end = time.monotonic() + 10
+    while any(_alive(k) for k in kids) and time.monotonic() < end:
+        time.sleep(0.05)
+    assert not any(_alive(k) for k in kids), "orphaned workers"
+
+
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_an_interrupt_stops_running_and_queued_tasks(tmp_path, sig):
     script = tmp_path / "run.py"
