@@ -4,24 +4,46 @@ and to every agent before it, so the peers form a full mesh without gossip."""
 
 from __future__ import annotations
 
+import secrets
 import socket
 import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 CLI = (sys.executable, "-m", "lmswarm.cli")
 
 
+EPHEMERAL = "/proc/sys/net/ipv4/ip_local_port_range"
+
+
+def _listen_range() -> range:
+    """Ports for the children to listen on: outside the kernel's ephemeral range, from which
+    every outgoing connection takes its local port (a port read back from ``bind(0)`` is in
+    that range, and a Zenoh session connecting elsewhere could take it before the child
+    listens on it: "Address already in use")."""
+    try:
+        lo, hi = (int(v) for v in Path(EPHEMERAL).read_text().split())
+    except (OSError, ValueError):
+        lo, hi = 32768, 60999  # Linux's default
+    return range(10000, lo) if lo - 10000 >= 2000 else range(hi + 1, 65536)
+
+
 def free_ports(n: int) -> list[int]:
-    """``n`` distinct free TCP ports on 127.0.0.1 (bound, read back, released)."""
-    socks, ports = [], []
-    for _ in range(n):
-        s = socket.socket()
-        s.bind(("127.0.0.1", 0))
-        socks.append(s)
-        ports.append(s.getsockname()[1])
-    for s in socks:
-        s.close()
+    """``n`` distinct free TCP ports on 127.0.0.1, outside the ephemeral range (each bound to
+    check, then released)."""
+    pool = _listen_range()
+    ports: list[int] = []
+    while len(ports) < n:
+        p = pool[secrets.randbelow(len(pool))]
+        if p in ports:
+            continue
+        with socket.socket() as s:
+            try:
+                s.bind(("127.0.0.1", p))
+            except OSError:
+                continue
+        ports.append(p)
     return ports
 
 

@@ -400,3 +400,17 @@ def test_realtime_period_shorter_than_the_chain_is_said_and_the_run_ends_finite(
     assert s["status"] == "completed" and s["late_ticks"] > 0 and sum(s["skipped_ticks"]) > 0
     assert np.isfinite(s["rmse"]) and np.isfinite(s["entropy"])
     assert "finished_agents" not in s  # every agent reported the last tick
+
+
+def test_free_ports_are_outside_the_ephemeral_range():
+    """The children's listening ports avoid the range outgoing connections take their local
+    ports from (a bind(0) port could be taken by a session connecting elsewhere before the
+    child listened on it: "Address already in use", seen once in CI)."""
+    from pathlib import Path
+
+    from agents.commands import EPHEMERAL
+
+    lo, hi = (int(v) for v in Path(EPHEMERAL).read_text().split())
+    ports = free_ports(50)
+    assert len(set(ports)) == 50
+    assert all(not lo <= p <= hi for p in ports)
