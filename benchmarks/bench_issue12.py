@@ -8,8 +8,8 @@ For each folder (its ``runs/run_*.npz``) prints:
 * search: the first step from which the swarm RMSE stays below 20 units (median, max; a run
   that never settles counts as n_steps + 1), the first step at which it is below 20 units
   (the first crossing), and the runs above 50 units at step 50;
-* accuracy: final RMSE over the runs (root mean square), its sd, and the fraction of
-  agent-runs whose error exceeds 3 times the reported sd sqrt(tr Sigma);
+* accuracy: final RMSE over the runs (mean and root mean square, as montecarlo), its sd,
+  and the fraction of agent-runs whose error exceeds 3 times the reported sd sqrt(tr Sigma);
 * coverage of the 95% regions over the agent-runs: the Gaussian ellipse the summary reports
   and the particles' highest-posterior-density region (``metrics.hpd_covers``);
 * filter health: measurements floored for every particle and re-seeds, summed, and the
@@ -126,7 +126,8 @@ def folder_figures(folder: Path) -> dict:
         "cross_median": float(np.median(cross)),
         "cross_max": int(np.max(cross)),
         "above50_at50": int(np.sum(np.array(at50) > 50)),
-        "rmse": float(np.sqrt(np.mean(final**2))),
+        "rmse_mean": float(np.mean(final)),  # montecarlo's "RMSE mean"
+        "rmse_rms": float(np.sqrt(np.mean(final**2))),  # its rmse_rms
         "rmse_sd": float(np.std(final, ddof=1)) if len(final) > 1 else 0.0,
         "over3sd": float(np.mean(z > 3)),
         "cover_ellipse": float(np.mean(cov_e)),
@@ -167,8 +168,8 @@ def main() -> None:
         print(
             f"{f}: {s['runs']} runs | settle <20: median {s['settle_median']:.0f}, max "
             f"{s['settle_max']} (first crossing {s['cross_median']:.0f}, {s['cross_max']})"
-            f" | >50 at step 50: {s['above50_at50']} | final RMSE "
-            f"{s['rmse']:.2f} (sd {s['rmse_sd']:.2f}) | err > 3 sd: {s['over3sd']:.3f} of "
+            f" | >50 at step 50: {s['above50_at50']} | final RMSE mean {s['rmse_mean']:.2f}, RMS "
+            f"{s['rmse_rms']:.2f} (sd {s['rmse_sd']:.2f}) | err > 3 sd: {s['over3sd']:.3f} of "
             f"{s['agent_runs']} agent-runs | 95% coverage: ellipse {s['cover_ellipse']:.3f}, "
             f"HPD {s['cover_hpd']:.3f} | floored {s['floored']}, re-seeds {s['recoveries']} "
             f"in {s['runs_recovered']} runs"
