@@ -14,7 +14,8 @@ with a catch-up query to the peers' ``history`` queryables for the packets of th
 missed (each agent serves its own last packets there). The replies come in through the
 inbox like live packets, never blocking a tick; a peer that has not answered (its route may
 not be back after the stall) is asked again every CATCHUP_RETRY_S, one whose replies a
-query's timeout cut off is asked at once for the rest, for at most CATCHUP_GIVE_UP_S.
+query's timeout cut off is asked at once for the rest, for at most CATCHUP_GIVE_UP_S
+(the books: :mod:`agents.catchup`).
 
 Every received message is strictly decoded and, with a swarm key, authenticated before it
 changes anything. A Psi packet passes, in order: its key (a member's, not this agent's), the
@@ -35,13 +36,13 @@ import sys
 import threading
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import numpy as np
 import zenoh
 
 from agents import protocol as P
 from agents import stop
+from agents.catchup import Gaps
 from lmswarm.agent import AgentCore
 from lmswarm.codec import FutureTick, PacketError, StaleTick, peek
 from lmswarm.config import Scenario
@@ -53,8 +54,6 @@ from netem import Netem, NetemConfig
 STALE_TICKS = 8  # Psi packets more than this many ticks before the world's are dropped
 FUTURE_TICKS = 2  # ... and more than this many after it
 SEEKER_TIMEOUT_S = 2.0  # a tick's measurement not answered by then is missed (counted)
-CATCHUP_RETRY_S = 1.0  # a peer that did not answer a catch-up query is asked again after
-CATCHUP_GIVE_UP_S = 15.0  # ... until this long after the gap opened
 CATCHUP_REPLY_S = 5.0  # how long one catch-up query accepts replies
 
 
@@ -63,20 +62,6 @@ class _Refused(Exception):
 
     def __init__(self, counter: str):
         self.counter = counter
-
-
-@dataclass(slots=True)
-class _Gap:
-    """The ticks lo..hi still to catch up on from one peer (main loop only)."""
-
-    lo: int
-    hi: int
-    t_open: float  # when it opened (monotonic)
-    ask_at: float = 0.0  # the next query not before (monotonic)
-    in_flight: bool = False  # a query is out (one at a time)
-    got: int = 0  # authentic replies to the query in flight
-    last: int = -1  # the latest tick served
-    served: bool = False  # some of the gap came in
 
 
 class AgentError(RuntimeError):
@@ -123,7 +108,7 @@ class AgentProcess:
         for name in ("caught_up", "catchup_rejected"):
             self.counts[name] = 0
         self.had: set[tuple[int, int]] = set()  # every (sender, tick) admitted (not pruned)
-        self.gaps: dict[int, _Gap] = {}  # peer -> its open catch-up gap
+        self.gaps = Gaps(agent_id, n_agents)  # the open catch-up gaps, by peer
         self.k_done = -1  # the last tick this agent handled
         self.sent: dict[int, bytes] = {}  # own Psi packets by tick, served on history/<id>
         self._sent_lock = threading.Lock()  # the queryable's thread reads them
@@ -567,34 +552,17 @@ class AgentProcess:
             self.drops.add("history")
 
     def _catch_up(self, k_from: int, k_to: int) -> None:
-        """Open a gap: ask every peer for its packets of ticks k_from..k_to (a peer's range
-        widened if its previous gap is still open). :meth:`_caught_up` admits the replies,
-        :meth:`_asked` goes on when a query ends, :meth:`_ask_gaps` asks again."""
-        k_from = max(k_from, 0)
-        now = time.monotonic()
-        for j in range(self.n):
-            if j != self.id:
-                g = self.gaps.get(j)
-                if g is not None:  # still open: one range, from the oldest tick missed
-                    g.lo, g.hi = min(g.lo, k_from), max(g.hi, k_to)
-                self.gaps[j] = g or _Gap(k_from, k_to, now)
+        """Ticks k_from..k_to missed: ask every peer for its packets of them
+        (:class:`agents.catchup.Gaps` keeps the books). :meth:`_caught_up` admits the
+        replies, :meth:`_asked` goes on when a query ends, :meth:`_ask_gaps` asks again."""
+        self.gaps.open(k_from, k_to, time.monotonic())
         self._ask_gaps()
 
     def _ask_gaps(self) -> None:
-        """Ask each peer with an open gap and no query in flight whose time has come; a gap
-        not closed CATCHUP_GIVE_UP_S after it opened is given up (its peer gone, or with
-        nothing to serve). Non-blocking: replies and each query's end come through the inbox."""
-        if not self.gaps:
-            return
-        now = time.monotonic()
-        for j, g in list(self.gaps.items()):
-            if g.in_flight or now < g.ask_at:
-                continue
-            if now - g.t_open > CATCHUP_GIVE_UP_S:
-                del self.gaps[j]
-                continue
-            g.in_flight, g.got = True, 0
-            self._ask(j, g.lo, g.hi)
+        """Send the catch-up queries that are due (non-blocking: replies and each query's
+        end come through the inbox)."""
+        for j, lo, hi in self.gaps.due(time.monotonic()):
+            self._ask(j, lo, hi)
 
     def _ask(self, j: int, k_from: int, k_to: int) -> None:
         """One Catchup query to peer j's history queryable: its replies (at most
@@ -627,8 +595,8 @@ class AgentProcess:
         (handed to the core, fused at its next fusion) and ``catchup_rejected``. Replies skip
         netem: they are retransmissions of what the stall kept this agent from receiving."""
         j = P.agent_id_from_key(ke, self.n)
-        g = self.gaps.get(j) if j is not None else None
-        if g is None or j == self.id:
+        g = self.gaps.get(j)
+        if g is None:
             self.counts["catchup_rejected"] += 1
             return
         try:
@@ -639,33 +607,15 @@ class AgentProcess:
         if psi.sender != j:
             self.counts["catchup_rejected"] += 1
             return
-        g.got += 1
-        g.last = max(g.last, psi.tick)
+        self.gaps.served(j, psi.tick)
         if (j, psi.tick) not in self.had:
             self.had.add((j, psi.tick))
             self.core.receive(psi)
             self.counts["caught_up"] += 1
 
     def _asked(self, ke: str) -> None:
-        """A catch-up query ended (all replies in, or its timeout). No authentic reply: the
-        peer is not reachable yet (its route may not be back after the stall), or had nothing
-        left to serve; ask again after CATCHUP_RETRY_S unless it already served part of the
-        gap (then it is closed). Replies: ask at once for the rest after the last tick served
-        (a reply stream the timeout cut off under load), closed when none is left."""
-        j = P.agent_id_from_key(ke, self.n)
-        g = self.gaps.get(j) if j is not None else None
-        if g is None:
-            return
-        g.in_flight = False
-        if g.got == 0:
-            if g.served:
-                del self.gaps[j]
-            else:
-                g.ask_at = time.monotonic() + CATCHUP_RETRY_S
-            return
-        g.served, g.lo = True, g.last + 1
-        if g.lo > g.hi:
-            del self.gaps[j]
+        """A catch-up query ended (all replies in, or its timeout): :meth:`Gaps.ended`."""
+        self.gaps.ended(P.agent_id_from_key(ke, self.n), time.monotonic())
 
     def close(self) -> None:
         for d in (self.token, self.history, *self.subs):
