@@ -494,16 +494,14 @@ class ParticleFilter:
         lw[alive] = ll[alive] - self._log_q(C[alive], mix)
         return ll, lw
 
-    def _history_loglik(
-        self, X: np.ndarray, t: np.ndarray, end: int | None = None
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """sum_m log max(p(o_m | r_n), floor) over the history's first ``end`` measurements
-        for ``X : (n, 3)``, newest first in chunks (:func:`_newest_first`), and which rows kept it
-        at or above ``t : (n,)``: each term is <= 0, so a row is dropped (its sum left partial,
+    def _history_loglik(self, X: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """sum_m log max(p(o_m | r_n), floor) over the history for ``X : (n, 3)``, newest
+        first in chunks (:func:`_newest_first`), and which rows kept it at or above
+        ``t : (n,)``: each term is <= 0, so a row is dropped (its sum left partial,
         an upper bound of the full one) once its partial sum falls below its ``t``."""
         P, O, floor = self._poses, self._outcomes, self.cfg.lik_floor
         ll, alive = np.zeros(len(X)), np.ones(len(X), dtype=bool)
-        for ch in _newest_first(O.size if end is None else end, *_MH_CHUNKS):
+        for ch in _newest_first(O.size, *_MH_CHUNKS):
             if not alive.any():
                 break
             ll[alive] += self.model.loglik(X[alive], P[ch], O[ch], floor)

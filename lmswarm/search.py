@@ -63,6 +63,22 @@ def detection_probability(model: SeekerModel, X: np.ndarray, poses: np.ndarray) 
     return 1.0 - tab.no_detection(tab.locate(X, np.asarray(poses, dtype=float).reshape(-1, 3)))
 
 
+def _log_miss(model: SeekerModel, X: np.ndarray, poses: np.ndarray) -> np.ndarray:
+    """log P(no detection | r_n) at each pose, ``(P, N)``, the detection probability capped
+    below 1 (a certain detection would give -inf)."""
+    return np.log1p(-np.minimum(detection_probability(model, X, poses), 1 - 1e-12))
+
+
+def _candidates_log_miss(
+    model: SeekerModel, X: np.ndarray, poses: np.ndarray, mask: np.ndarray
+) -> np.ndarray:
+    """:func:`_log_miss` of candidates ``poses : (C, H, 3)``, ``(C, H, N)``, 0 (no
+    measurement) where ``mask : (C, H)`` is False."""
+    C, H, _ = poses.shape
+    lm = _log_miss(model, X, poses.reshape(-1, 3)).reshape(C, H, -1)
+    return np.where(mask[..., None], lm, 0.0)
+
+
 def detection_value(
     model: SeekerModel,
     X: np.ndarray,
@@ -75,14 +91,12 @@ def detection_value(
 
     ``X : (N, 3)``, ``W : (N,)`` the belief, ``fixed : (F, 3)`` the earlier agents' poses.
     """
-    C, H, _ = poses.shape
     fixed = np.asarray(fixed, dtype=float).reshape(-1, 3)
     log_q = np.zeros(len(X))  # log P(no detection by the fixed poses | r_n)
     if fixed.shape[0]:
-        log_q = np.log1p(-np.minimum(detection_probability(model, X, fixed), 1 - 1e-12)).sum(0)
-    pd = detection_probability(model, X, poses.reshape(-1, 3)).reshape(C, H, -1)
-    pd = np.where(mask[..., None], np.minimum(pd, 1 - 1e-12), 0.0)
-    miss = np.exp(np.log1p(-pd).sum(axis=1))  # (C, N): no detection along the candidate
+        log_q = _log_miss(model, X, fixed).sum(0)
+    # (C, N): no detection along the candidate
+    miss = np.exp(_candidates_log_miss(model, X, poses, mask).sum(axis=1))
     return (1.0 - miss) @ (W * np.exp(log_q))
 
 
@@ -100,17 +114,16 @@ def detection_time_value(
     ``fixed : (F S, 3)`` the earlier agents' plans, ``steps`` = S <= H poses each in time
     order (none of them after step S).
     """
-    C, H, _ = poses.shape
+    H = poses.shape[1]
     fixed = np.asarray(fixed, dtype=float).reshape(-1, 3)
     log_q = np.zeros((H, len(X)))  # log Q_{n,t}
     if fixed.shape[0]:
         S = min(steps, H)
-        pf = detection_probability(model, X, fixed).reshape(-1, steps, len(X))[:, :S]
-        log_q[:S] = np.cumsum(np.log1p(-np.minimum(pf, 1 - 1e-12)).sum(0), axis=0)
+        lf = _log_miss(model, X, fixed).reshape(-1, steps, len(X))[:, :S]
+        log_q[:S] = np.cumsum(lf.sum(0), axis=0)
         log_q[S:] = log_q[S - 1]
-    pd = detection_probability(model, X, poses.reshape(-1, 3)).reshape(C, H, -1)
-    pd = np.where(mask[..., None], np.minimum(pd, 1 - 1e-12), 0.0)
-    miss = np.exp(np.cumsum(np.log1p(-pd), axis=1))  # (C, H, N): none by step t
+    # (C, H, N): none by step t
+    miss = np.exp(np.cumsum(_candidates_log_miss(model, X, poses, mask), axis=1))
     return np.einsum("ctn,tn->c", 1.0 - miss, W * np.exp(log_q)) / H
 
 

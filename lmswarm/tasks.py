@@ -57,8 +57,9 @@ def run_tasks(
     scheduler is at ``dask``, reached within ``dask_timeout`` seconds, default
     :data:`lmswarm.cluster.CONNECT_TIMEOUT_S`); ``on_result`` runs in this process as each one
     finishes (in completion order). On an interrupt (Ctrl-C, or SIGTERM while tasks run) the
-    pending ones are cancelled and the running ones end with this process (their workers have
-    the parent-death signal), so nothing outlives the command; finished results are kept.
+    pending ones are cancelled and the workers terminated at once; a worker whose parent dies
+    (SIGKILL) gets the parent-death signal, so nothing outlives the command; finished results
+    are kept.
     """
     if dask is not None:
         from lmswarm.cluster import CONNECT_TIMEOUT_S, run_tasks_dask

@@ -72,6 +72,7 @@ def full_rows(out: Path) -> list[dict]:
         ("[study]\nreplicates = 2\nmethods = ['best']\n", "methods"),
         ("[study]\nreplicates = 2\nreferences = ['ideal']\n", "study.references"),
         ("[study]\nreplicates = 2\nreferences = 'alone'\n", "study.references"),
+        ("[study]\nreplicates = 2\nplan_information = 1\n", "study.plan_information"),
         (
             "[study]\nreplicates = 2\nbaseline = { window = 0 }\n[grid]\nloss = [0.1]\n",
             "study.baseline.window",

@@ -26,6 +26,7 @@ seed = 5
 replicates = 6
 radius = 150.0
 baseline = { loss = 0.6 }
+plan_information = true
 
 [base.scenario]
 n_steps = 30

@@ -15,6 +15,8 @@ A study file (TOML)::
                                       # naming only some factors pairs each cell with its twin
                                       # (its own values of the others)
     references = ["perfect", "alone"] # optional: the reference arms (default both; [] none)
+    plan_information = true           # optional: score the information of each tick's plans
+                                      # (the plan_information metric; about doubles the cost)
 
     [base.scenario]                   # optional overrides, the sections of a scenario file
     n_steps = 60

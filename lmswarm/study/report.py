@@ -27,13 +27,10 @@ from lmswarm.study.results import (
     summary,
 )
 from lmswarm.study.run import provenance
+from lmswarm.study.spec import REFERENCE_DOC
 
 #: the metrics compared to the references, in the findings and the paired tables
 PAIRED = ("rmse", "t_localize", "err_auc")
-_REFERENCE_DOC = {
-    "perfect": "`perfect` (no impairment, sequential coordination)",
-    "alone": "`alone` (no communication, independent planning)",
-}
 #: further metrics of the paired tables, where the store has them
 PAIRED_MORE = ("entropy", "plan_information")
 
@@ -155,7 +152,7 @@ def _provenance(res: Results, made_by: dict[str, Any]) -> list[str]:
         "step to the end (never: not by the last step; counted as K+1 in differences)",
         "- references: "
         + (
-            ", ".join(_REFERENCE_DOC[r] for r in sorted({c.reference for c in res.references}))
+            ", ".join(REFERENCE_DOC[r] for r in sorted({c.reference for c in res.references}))
             or "none"
         ),
         "",

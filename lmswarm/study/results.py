@@ -18,7 +18,7 @@ import numpy as np
 
 from lmswarm import stats
 from lmswarm.store import Store, decode_curves
-from lmswarm.study.spec import RADIUS, cell_id
+from lmswarm.study.spec import RADIUS
 
 
 @dataclass(frozen=True)
@@ -134,9 +134,9 @@ class Results:
         with the baseline's in their place), ``None`` without a baseline or for ``cell``
         itself. Stores made before twins read the one baseline cell id."""
         values = json.loads(self.meta.get("baseline_factors") or "{}")
-        if values:
-            both = {**cell.factors, **values}
-            other = self.by_id(cell_id({k: both[k] for k in self.factors if k in both}))
+        if values:  # by factor values: an id's factor order is the cell's own
+            want = {**cell.factors, **values}
+            other = next((c for c in self.grid if c.factors == want), None)
         else:
             other = self.by_id(self.meta["baseline"]) if self.meta.get("baseline") else None
         return None if other is cell else other

@@ -16,16 +16,21 @@ from lmswarm.study.spec import Cell, Study
 from lmswarm.tasks import Progress, run_tasks
 
 
-def run_replicate(cell: Cell, seed: int, replicate: int) -> dict[str, Any]:
+def run_replicate(
+    cell: Cell, seed: int, replicate: int, plan_information: bool = False
+) -> dict[str, Any]:
     """Simulate one replicate of ``cell`` and return its store row (see :mod:`lmswarm.store`).
 
     ``bytes_per_agent_step`` is the payload bytes the agents offer to their radios (one count
     per broadcast, before loss, without ``overhead_bytes``) divided by agents x (K+1) ticks
-    (every agent sends one packet in each of the K+1 ticks).
+    (every agent sends one packet in each of the K+1 ticks). With ``plan_information``
+    (``study.plan_information``) the row has the information the swarm's plans added, summed
+    over the ticks (nats; each tick's plans together on agent 0's belief, on its own stream:
+    :func:`lmswarm.coordination.swarm_information`), else NULL.
     """
     from lmswarm.simulator import simulate
 
-    res = simulate(cell.scenario, seed, replicate, netem=cell.netem, score_plans=True)
+    res = simulate(cell.scenario, seed, replicate, netem=cell.netem, score_plans=plan_information)
     n = res.entropy.shape[1]
     ticks = res.entropy.shape[0]
     ent = res.entropy.mean(axis=1)
@@ -44,13 +49,13 @@ def run_replicate(cell: Cell, seed: int, replicate: int) -> dict[str, Any]:
         "missed_plans": float(np.mean(c["missed_plans"])),
         "missed_measurements": float(np.mean(c["missed_measurements"])),
         "links_json": json.dumps(c["links"], sort_keys=True),
-        "plan_information": float(np.sum(c["plan_information"])),
+        "plan_information": float(np.sum(c["plan_information"])) if plan_information else None,
         "wall_s": float(res.wall_s),
         "curves": encode_curves(res.rmse, ent, res.crb),
     }
 
 
-def _worker(args: tuple[Cell, int, int]) -> dict[str, Any]:
+def _worker(args: tuple[Cell, int, int, bool]) -> dict[str, Any]:
     return run_replicate(*args)
 
 
@@ -86,7 +91,7 @@ def run_study(
         store.set_meta("sessions", json.dumps(sessions))
         done = store.done_all()
         tasks = [
-            (c, study.seed, r)
+            (c, study.seed, r, study.plan_information)
             for r in range(study.replicates)
             for c in cells
             if (c.id, r) not in done

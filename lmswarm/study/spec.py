@@ -14,6 +14,11 @@ from lmswarm.study.factors import FACTORS, STRUCTURAL, apply_factors
 from netem import LinkConfig, NetemConfig, load_netem
 
 REFERENCES = ("perfect", "alone")
+#: what each reference arm is (:meth:`Study.make_cell` makes it), for the report
+REFERENCE_DOC = {
+    "perfect": "`perfect` (no impairment, sequential coordination)",
+    "alone": "`alone` (no communication, independent planning)",
+}
 #: top-level (and [study]) keys that are another spelling of a factor's list of values
 _ALIASES = {"methods": "method", "coordination": "coordination"}
 _STUDY_KEYS = (
@@ -25,6 +30,7 @@ _STUDY_KEYS = (
     "radius",
     "baseline",
     "references",
+    "plan_information",
     *_ALIASES,
 )
 _TOP_KEYS = ("study", "base", "netem", "grid", "cells", *_ALIASES)
@@ -80,6 +86,9 @@ class Study:
     radius: float = RADIUS  # an estimate within this distance of the truth is "localized"
     baseline: tuple[tuple[str, Any], ...] = ()  # factor values every cell's twin takes
     references: tuple[str, ...] = REFERENCES  # the reference arms added to the cells
+    # score the information of each tick's plans (the plan_information metric): about doubles
+    # a replicate's cost, so only where coordination is studied
+    plan_information: bool = False
 
     # -- parsing ---------------------------------------------------------------------------
     @classmethod
@@ -131,6 +140,7 @@ class Study:
                 ).items()
             ),
             references=_references(st),
+            plan_information=_flag(st, "plan_information"),
         )
         ids = [c.id for c in study.cells()]  # validates every factor value
         if len(set(ids)) != len(ids):
@@ -138,9 +148,10 @@ class Study:
         for key in dict(study.baseline):
             if key not in study.factors():
                 raise ConfigError(f"study.baseline.{key}: {key} is not a factor of the study")
-        for f in study.factor_sets() if study.baseline else ():
-            if (twin := study.twin_id(f)) not in ids:
-                raise ConfigError(f"study.baseline {twin!r} is not a cell of the study")
+        sets = study.factor_sets()
+        for f in sets if study.baseline else ():
+            if {**f, **dict(study.baseline)} not in sets:
+                raise ConfigError(f"study.baseline {study.twin_id(f)!r} is not a cell of the study")
         return study
 
     # -- cells -----------------------------------------------------------------------------
@@ -295,6 +306,13 @@ def _aliases(data: dict[str, Any], st: dict[str, Any]) -> dict[str, tuple[Any, .
                 raise ConfigError(f"{key}: {v!r} is not one of {valid}")
         grid[name] = tuple(vals)
     return grid
+
+
+def _flag(st: dict[str, Any], key: str) -> bool:
+    v = st.get(key, False)
+    if not isinstance(v, bool):
+        raise ConfigError(f"study.{key} must be true or false")
+    return v
 
 
 def _references(st: dict[str, Any]) -> tuple[str, ...]:
