@@ -43,12 +43,12 @@ import zenoh
 from agents import protocol as P
 from agents import stop
 from agents.catchup import Gaps
-from lmswarm.agent import AgentCore
-from lmswarm.codec import FutureTick, PacketError, StaleTick, peek
 from lmswarm.config import Scenario
-from lmswarm.seeker import Measurement
-from lmswarm.streams import link_seed
-from lmswarm.world import World
+from lmswarm.core.agent import AgentCore
+from lmswarm.model.seeker import Measurement
+from lmswarm.model.streams import link_seed
+from lmswarm.model.world import World
+from lmswarm.wire.codec import FutureTick, PacketError, StaleTick, peek
 from netem import Netem, NetemConfig
 
 STALE_TICKS = 8  # Psi packets more than this many ticks before the world's are dropped

@@ -22,7 +22,7 @@ from pathlib import Path
 
 from agents import certs, keys
 from agents.commands import agent_cmd, free_ports, loopback, world_cmd
-from lmswarm.tasks import die_with_parent
+from lmswarm.experiments.tasks import die_with_parent
 
 __all__ = ["Children", "free_ports", "run_swarm"]
 

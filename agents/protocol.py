@@ -2,9 +2,9 @@
 
 Keys (``<swarm>`` never empty and free of ``/ * $ # ?``, see :func:`check_swarm`)::
 
-    lmswarm/<swarm>/psi/<i>          Psi packets of agent i (lmswarm.codec, the documented layout)
-    lmswarm/<swarm>/seeker/<i>       the world's queryable: Join -> Welcome, Measure -> Reading
-    lmswarm/<swarm>/tick             the world's clock: Tick
+    lmswarm/<swarm>/psi/<i>          Psi packets of agent i (lmswarm.wire.codec, the documented
+    layout) lmswarm/<swarm>/seeker/<i>       the world's queryable: Join -> Welcome, Measure ->
+    Reading lmswarm/<swarm>/tick             the world's clock: Tick
     lmswarm/<swarm>/report/<i>       instrumentation, never impaired: Hello, then Report per tick
                                      (Back when a tick leaves the agent out)
     lmswarm/<swarm>/history/<i>      agent i's queryable: Catchup -> its recent Psi packets
@@ -31,7 +31,7 @@ from typing import Any, ClassVar
 
 import msgpack
 
-from lmswarm.codec import Codec, strict_unpack
+from lmswarm.wire.codec import Codec, strict_unpack
 
 VERSION = 1
 TAG_LEN = 16

@@ -3,7 +3,7 @@
 Agents report their milestones of each tick on CLOCK_MONOTONIC (one clock for every process on
 a host) and the world records when it published each tick (``RunResult.timeline``,
 ``RunResult.tick_t``); this splits a barrier-paced tick into its coordination rounds
-(:mod:`lmswarm.coordination`), the planning and fusion on the critical path, and the rest.
+(:mod:`lmswarm.planning.coordination`), the planning and fusion on the critical path, and the rest.
 
 A tick of R rounds: round r ends when the last of its agents has sent its packet (the round's
 critical agent e_r); round r lasts from the end of round r - 1 (round 0: from the tick's
@@ -19,8 +19,8 @@ from collections.abc import Sequence
 import numpy as np
 
 from lmswarm.config import Scenario
-from lmswarm.coordination import Schedule, schedule, tick_schedule
-from lmswarm.record import RunResult
+from lmswarm.planning.coordination import Schedule, schedule, tick_schedule
+from lmswarm.sim.record import RunResult
 
 # milestones of an agent's tick (RunResult.timeline's last axis)
 HANDLED, MEASURED, READY, SENT, ALL_IN, REPORTED = range(6)
@@ -29,8 +29,8 @@ HANDLED, MEASURED, READY, SENT, ALL_IN, REPORTED = range(6)
 def schedules_of(sc: Scenario, states: np.ndarray) -> list[Schedule]:
     """Each planning tick's schedule of scenario ``sc`` (K,), recomputed from the agents'
     ``states`` (K, n, 4) at the ticks as their cores compute it
-    (:func:`lmswarm.coordination.tick_schedule`, order 0..n-1). Under perfect links every core
-    knows every state and computes exactly this; under loss a core may place itself otherwise
+    (:func:`lmswarm.planning.coordination.tick_schedule`, order 0..n-1). Under perfect links every
+    core knows every state and computes exactly this; under loss a core may place itself otherwise
     (it predicts its peers' positions from older packets)."""
     order = range(states.shape[1])
     return [tick_schedule(sc, order, {i: s[i, :2] for i in order}) for s in states]

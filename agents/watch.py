@@ -39,7 +39,7 @@ from typing import TextIO
 import zenoh
 
 from agents import protocol as P
-from lmswarm.codec import Codec, PacketError
+from lmswarm.wire.codec import Codec, PacketError
 
 REFRESH_S = 0.25  # redraw period on a terminal
 GRACE_S = 0.25  # how long a tick's late reports may trail the next tick

@@ -28,8 +28,8 @@ import zenoh
 from agents import protocol as P
 from agents import stop
 from lmswarm.config import Scenario
-from lmswarm.record import Recorder, RunResult
-from lmswarm.world import World
+from lmswarm.model.world import World
+from lmswarm.sim.record import Recorder, RunResult
 
 FIRST_TICK_TIMEOUT_S = 30.0  # the barrier timeout before any tick was timed
 TIMEOUT_FLOOR_S = 2.0  # the derived barrier timeout is never shorter

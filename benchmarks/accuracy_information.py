@@ -25,10 +25,10 @@ import json
 import numpy as np
 
 from lmswarm.config import Scenario
-from lmswarm.dynamics import all_sequences, rollout
-from lmswarm.information import exact_information, rb_information
-from lmswarm.seeker import SeekerModel
-from lmswarm.simulator import simulate
+from lmswarm.model.dynamics import all_sequences, rollout
+from lmswarm.model.seeker import SeekerModel
+from lmswarm.planning.information import exact_information, rb_information
+from lmswarm.sim.simulator import simulate
 
 NONE = np.empty((0, 3))
 

@@ -41,8 +41,8 @@ from agents.commands import agent_cmd, loopback, world_cmd
 from agents.keys import write_key_file
 from agents.launcher import process_alive
 from agents.zconf import make_config
-from lmswarm.codec import Codec
-from lmswarm.packets import Psi
+from lmswarm.wire.codec import Codec
+from lmswarm.wire.packets import Psi
 
 N_AGENTS = 4
 FAULTS = ("stall", "kill", "junk", "flood", "replay")

@@ -14,8 +14,8 @@ import json
 import time
 
 from agents import protocol as P
-from lmswarm.codec import Codec, PacketError, peek
-from lmswarm.packets import Psi
+from lmswarm.wire.codec import Codec, PacketError, peek
+from lmswarm.wire.packets import Psi
 
 
 def bench(m: int, key: bytes | None, reps: int = 20000) -> dict:

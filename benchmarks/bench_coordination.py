@@ -15,7 +15,7 @@ starts as the king's graph, 4 colours).
 ``--neighbours M ...`` runs ``jacobi`` and ``colored`` with each neighbourhood bound
 ``planner.neighbours`` = M (0: every agent in range, the default; the other modes ignore it
 and run once, at 0): each agent then interacts only with its M nearest agents, either way
-(:func:`lmswarm.coordination.interaction_graph`).
+(:func:`lmswarm.planning.coordination.interaction_graph`).
 
 Prints one JSON object per (geometry, mode, N): tick latency median / p90 / max (ms), rounds
 median and max, median planning wall ms, the run's wall s. Modes are interleaved within each
@@ -25,7 +25,7 @@ N, so a load change on a shared machine hits them alike.
 times per (mode, link, N) of ``--agents``, ``--netem`` and ``--modes`` (``joint`` only where
 it fits), in ``--jobs`` processes, and prints per group the mean and standard error of the
 final RMSE, the final mean entropy and the information the swarm's plans added (the sum over
-ticks of ``plan_information``, :func:`lmswarm.coordination.swarm_information`), with the
+ticks of ``plan_information``, :func:`lmswarm.planning.coordination.swarm_information`), with the
 paired difference from ``sequential`` and, for a bounded neighbourhood, from the same mode at
 ``neighbours = 0``; ``--rows FILE`` keeps every run as it ends and
 ``--summarize FILE`` summarizes such a file (runs split over invocations, ``--first-run``).
@@ -41,9 +41,9 @@ import time
 import numpy as np
 
 from lmswarm.config import ConfigError, Scenario
-from lmswarm.coordination import GEOMETRIC, scenario_graph
-from lmswarm.simulator import simulate
-from lmswarm.tasks import run_tasks
+from lmswarm.experiments.tasks import run_tasks
+from lmswarm.planning.coordination import GEOMETRIC, scenario_graph
+from lmswarm.sim.simulator import simulate
 
 SPACING = 900.0
 

@@ -29,12 +29,12 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import numpy as np  # noqa: E402
 
-from lmswarm.agent import AgentCore, Outgoing  # noqa: E402
 from lmswarm.config import Scenario  # noqa: E402
-from lmswarm.filter import ParticleFilter  # noqa: E402
-from lmswarm.packets import Psi  # noqa: E402
-from lmswarm.seeker import SeekerModel  # noqa: E402
-from lmswarm.simulator import simulate  # noqa: E402
+from lmswarm.core.agent import AgentCore, Outgoing  # noqa: E402
+from lmswarm.estimation.filter import ParticleFilter  # noqa: E402
+from lmswarm.model.seeker import SeekerModel  # noqa: E402
+from lmswarm.sim.simulator import simulate  # noqa: E402
+from lmswarm.wire.packets import Psi  # noqa: E402
 
 CLOCKS = {"wall": time.perf_counter, "cpu": time.process_time}
 

@@ -34,17 +34,17 @@ from pathlib import Path
 
 import numpy as np
 
-from lmswarm.angles import wrap
 from lmswarm.config import Scenario, load_scenario
-from lmswarm.dynamics import step
-from lmswarm.metrics import ellipse_covers, hpd_covers
-from lmswarm.stats import time_to_localize
-from lmswarm.world import World
+from lmswarm.estimation.metrics import ellipse_covers, hpd_covers
+from lmswarm.experiments.stats import time_to_localize
+from lmswarm.model.angles import wrap
+from lmswarm.model.dynamics import step
+from lmswarm.model.world import World
 
 
 def settle_step(rmse: np.ndarray, level: float = 20.0) -> int:
     """First step from which ``rmse : (K+1,)`` stays below ``level`` (K + 1 if never):
-    :func:`lmswarm.stats.time_to_localize` with ``inf`` read as K + 1."""
+    :func:`lmswarm.experiments.stats.time_to_localize` with ``inf`` read as K + 1."""
     t = float(time_to_localize(rmse, level))
     return int(t) if np.isfinite(t) else len(rmse)
 

@@ -17,7 +17,7 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_v, "1")
 
 from lmswarm.config import Scenario  # noqa: E402
-from lmswarm.montecarlo import run_montecarlo  # noqa: E402
+from lmswarm.experiments.montecarlo import run_montecarlo  # noqa: E402
 
 
 def main() -> None:

@@ -7,15 +7,15 @@ it), barrier pacing, perfect links, plus an observer session connected to the wo
 timestamps the arrivals of ``lmswarm/<swarm>/tick``. The run is started by hand rather than
 through ``lmswarm swarm`` because the launcher picks the world's port itself and does not
 print it. Tick k lasts from the arrival of tick k to that of tick k + 1 (k < K: the planning
-ticks). A tick runs in coordination rounds (``--coordination``, :mod:`lmswarm.coordination`;
-the schedules recomputed from the run's states, :func:`agents.timeline.run_schedules`): the
-planning on its critical path is the sum over rounds of the decision time of the agent that
-ends the round (:func:`agents.timeline.path_parts`; sequential: the SUM of the agents'
-decision times, jacobi: the slowest one), read from ``result.npz`` ``decision_s`` (K, n);
-overhead = median tick - median planning on the critical path. The filter updates are on that
-path too (``fuse_s``): comm_overhead = median over ticks of (tick - the critical agents'
-fusion and planning - the end-of-tick fusions, run in parallel on the cores), i.e. Zenoh,
-codec, netem, the seeker queries, reporting, the hops and process scheduling.
+ticks). A tick runs in coordination rounds (``--coordination``,
+:mod:`lmswarm.planning.coordination`; the schedules recomputed from the run's states,
+:func:`agents.timeline.run_schedules`): the planning on its critical path is the sum over rounds of
+the decision time of the agent that ends the round (:func:`agents.timeline.path_parts`; sequential:
+the SUM of the agents' decision times, jacobi: the slowest one), read from ``result.npz``
+``decision_s`` (K, n); overhead = median tick - median planning on the critical path. The filter
+updates are on that path too (``fuse_s``): comm_overhead = median over ticks of (tick - the
+critical agents' fusion and planning - the end-of-tick fusions, run in parallel on the cores), i.e.
+Zenoh, codec, netem, the seeker queries, reporting, the hops and process scheduling.
 
 Runs are interleaved: for each N, each repeat, each mode (and auth setting) in turn, so a load
 change on a shared machine hits the modes alike. Prints one JSON object per run:

@@ -19,7 +19,7 @@ from typing import Any
 
 # one validation helper for every configuration; ConfigError and read_toml are also this
 # module's public names (the CLI catches ConfigError from any of them)
-from lmswarm.methods import METHODS  # the planning methods' registry (live, read-only)
+from lmswarm.planning.methods import METHODS  # the planning methods' registry (live, read-only)
 from netem import validation
 from netem.validation import ConfigError, check, read_toml
 
@@ -142,13 +142,13 @@ class FilterConfig:
         check(self.bandwidth >= 0, "filter.bandwidth must be >= 0")
         check(0 <= self.lik_floor < 1e-3, "filter.lik_floor must be in [0, 1e-3)")
         check(0 <= self.recovery_p < 0.5, "filter.recovery_p must be in [0, 0.5)")
-        from lmswarm.reference import REFERENCES
+        from lmswarm.estimation.reference import REFERENCES
 
         check(
             self.reference in REFERENCES,
             f"filter.reference must be one of {list(REFERENCES)}, not {self.reference!r}",
         )
-        from lmswarm.resampling import RESAMPLERS
+        from lmswarm.estimation.resampling import RESAMPLERS
 
         check(
             self.resampler in RESAMPLERS,
@@ -156,7 +156,7 @@ class FilterConfig:
         )
 
 
-COORDINATION = ("sequential", "independent", "joint", "jacobi", "colored")  # lmswarm.coordination
+COORDINATION = ("sequential", "independent", "joint", "jacobi", "colored")  # planning.coordination
 SEARCHES = ("detection", "soonest", "none")  # planner.search: when no plan carries information
 ESTIMATORS = ("rb", "exact")
 
@@ -334,7 +334,7 @@ class Scenario:
         )
         pl = self.planner
         if pl.coordination == "joint":
-            from lmswarm.dynamics import TURN
+            from lmswarm.model.dynamics import TURN
 
             # eq. 9 by brute force: up to |U|^T plans per agent, their product over the swarm
             worst = (len(TURN) ** pl.horizon) ** self.scenario.agents
@@ -378,7 +378,7 @@ class Scenario:
         Every value, with ``comms.netem`` replaced by the link model it names (a preset's or a
         file's *contents*: an edited netem file must not match the runs made before), and the
         package version. Source edits within a version are caught by the callers that resume
-        (:func:`lmswarm.cluster.code_digest`).
+        (:func:`lmswarm.experiments.cluster.code_digest`).
         """
         from lmswarm import __version__
         from netem import load_netem

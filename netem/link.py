@@ -201,7 +201,7 @@ class Netem:
     ``SeedSequence(seed.entropy, spawn_key=seed.spawn_key + (i, j))``, one stream per directed
     link, so a link's deliveries depend only on the seed and that link's own traffic. A caller
     with its own tree of streams passes the node reserved for the links (lmswarm:
-    :func:`lmswarm.streams.link_seed`).
+    :func:`lmswarm.model.streams.link_seed`).
     """
 
     def __init__(self, cfg: NetemConfig, n_agents: int, seed: int | np.random.SeedSequence):

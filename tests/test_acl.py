@@ -21,8 +21,8 @@ from agents import certs
 from agents import protocol as P
 from agents.commands import free_ports
 from agents.zconf import acl, harden, make_config
-from lmswarm.codec import Codec, PacketError
-from lmswarm.packets import Psi
+from lmswarm.wire.codec import Codec, PacketError
+from lmswarm.wire.packets import Psi
 from tests.test_chaos import FAST, clean_rmse
 from tests.test_swarm import Swarm
 

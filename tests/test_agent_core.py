@@ -6,10 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from lmswarm.agent import AgentCore, Outgoing, Phase, UsageError
 from lmswarm.config import Scenario
-from lmswarm.filter import ParticleFilter
-from lmswarm.packets import Psi
+from lmswarm.core.agent import AgentCore, Outgoing, Phase, UsageError
+from lmswarm.estimation.filter import ParticleFilter
+from lmswarm.wire.packets import Psi
 
 K = 4
 SMALL = Scenario().replace(

@@ -23,10 +23,10 @@ from agents import protocol as P
 from agents.agent_proc import AgentProcess
 from agents.commands import free_ports
 from agents.zconf import make_config
-from lmswarm.codec import Codec
 from lmswarm.config import Scenario
-from lmswarm.packets import Psi
-from lmswarm.simulator import simulate
+from lmswarm.sim.simulator import simulate
+from lmswarm.wire.codec import Codec
+from lmswarm.wire.packets import Psi
 from netem import NetemConfig
 from tests.test_swarm import Swarm
 
@@ -148,8 +148,8 @@ def test_missed_measurements_take_the_agents_own_count():
     """The report of a stalled tick can be lost while the links come back: the world's record
     then lacks that own measurement, which the agent fused. Its ``measured`` counter is what
     ``missed_measurements`` subtracts from ``fused`` (the record's own, without it)."""
-    from lmswarm.record import Recorder, summary_json
-    from lmswarm.world import World
+    from lmswarm.model.world import World
+    from lmswarm.sim.record import Recorder, summary_json
 
     sc = Scenario().replace(scenario={"agents": 2, "n_steps": 3}, filter={"particles": 60})
     w = World(sc, 0)

@@ -13,9 +13,9 @@ from pathlib import Path
 import pytest
 
 from agents.launcher import process_alive
-from lmswarm import config, flags
-from lmswarm.cli import main, make_parser
-from lmswarm.record import AGGREGATE_KEYS
+from lmswarm import config
+from lmswarm.cli import flags, main, make_parser
+from lmswarm.sim.record import AGGREGATE_KEYS
 
 FAST = ["--particles", "60", "--steps", "4", "--quiet"]
 

@@ -11,8 +11,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from lmswarm.codec import MAX_PACKET, Codec, PacketError
-from lmswarm.packets import Psi
+from lmswarm.wire.codec import MAX_PACKET, Codec, PacketError
+from lmswarm.wire.packets import Psi
 
 L = 16
 C = Codec(L)
@@ -171,7 +171,7 @@ def test_nan_state_and_oversize_and_trailing_bytes_are_rejected():
 
 
 def test_tick_window_is_checked_before_the_tag_and_the_context_binds_the_run():
-    from lmswarm.codec import FutureTick, StaleTick
+    from lmswarm.wire.codec import FutureTick, StaleTick
 
     a = Codec(L, KEY, context=b"run A")
     psi = Psi(2, 40, 7, (1.0, 2.0, 0.5, 99.0), (0,))

@@ -8,9 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from lmswarm.agent import AgentCore
 from lmswarm.config import ConfigError, Scenario
-from lmswarm.coordination import (
+from lmswarm.core.agent import AgentCore
+from lmswarm.model.seeker import SeekerModel
+from lmswarm.planning.coordination import (
     MODES,
     greedy_coloring,
     interaction_graph,
@@ -21,10 +22,9 @@ from lmswarm.coordination import (
     swarm_information,
     tick_schedule,
 )
-from lmswarm.information import exact_information
-from lmswarm.packets import Psi
-from lmswarm.seeker import SeekerModel
-from lmswarm.simulator import simulate
+from lmswarm.planning.information import exact_information
+from lmswarm.sim.simulator import simulate
+from lmswarm.wire.packets import Psi
 
 SMALL = Scenario().replace(
     filter={"particles": 100}, planner={"plan_particles": 50}, scenario={"n_steps": 6}
@@ -277,7 +277,7 @@ def test_swarm_information_of_one_pose_is_the_exact_information():
     s = np.array([[-200.0, 0.0, 0.0, 200.0]])
     plan = np.array([[1, -1, -1]])
     got = swarm_information(model, X, W, s, plan, sc.dynamics, np.random.default_rng(1))
-    from lmswarm.dynamics import rollout
+    from lmswarm.model.dynamics import rollout
 
     pose = rollout(s[0], np.array([[1]]), sc.dynamics)[:, :, :3]
     want = exact_information(model, X, W, np.empty((0, 3)), pose)[0]

@@ -12,9 +12,10 @@ import math
 import numpy as np
 import pytest
 
-import lmswarm.coverage as cov
+import lmswarm.planning.coverage as cov
 from lmswarm.config import ConfigError, DynamicsConfig, SeekerConfig
-from lmswarm.coverage import (
+from lmswarm.model.dynamics import feasible, inside, rollout
+from lmswarm.planning.coverage import (
     END_OFFSET,
     GAConfig,
     coverage_fitness,
@@ -26,7 +27,6 @@ from lmswarm.coverage import (
     rollout_routes,
     route_goal,
 )
-from lmswarm.dynamics import feasible, inside, rollout
 
 DYN = DynamicsConfig()
 SEEKER = SeekerConfig()

@@ -14,9 +14,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from lmswarm.angles import wrap
 from lmswarm.config import DynamicsConfig, Scenario
-from lmswarm.dynamics import (
+from lmswarm.model.angles import wrap
+from lmswarm.model.dynamics import (
     TURN,
     all_sequences,
     feasible,

@@ -9,11 +9,11 @@ import pytest
 from scipy import stats
 from scipy.special import logsumexp
 
-from lmswarm import streams
 from lmswarm.config import Scenario
-from lmswarm.dynamics import rollout
-from lmswarm.filter import ParticleFilter
-from lmswarm.seeker import SeekerModel
+from lmswarm.estimation.filter import ParticleFilter
+from lmswarm.model import streams
+from lmswarm.model.dynamics import rollout
+from lmswarm.model.seeker import SeekerModel
 
 
 def _orbit(center, phase, steps, sc):
@@ -269,7 +269,7 @@ def test_reseed_weights_are_the_exhaustive_importance_weights():
     * the MH moves' bounded log-likelihood keeps a row exactly when its full sum reaches its
       bar, with the full sum.
     """
-    from lmswarm import filter as fl
+    from lmswarm.estimation import filter as fl
 
     d = np.load(_LOSSY)
     sc = Scenario()
@@ -357,7 +357,7 @@ def _zoom_grid_posterior(sk, poses, o, r, half=80.0, n=65, na=16):
 
 def test_hpd_and_ellipse_cover_a_gaussian_at_their_level():
     """Samples of a Gaussian posterior: both 95% regions hold a draw 95% of the time."""
-    from lmswarm.metrics import ellipse_covers, hpd_covers
+    from lmswarm.estimation.metrics import ellipse_covers, hpd_covers
 
     rng = np.random.default_rng(2)
     S = np.array([[4.0, 1.5], [1.5, 2.0]])

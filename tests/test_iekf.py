@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from lmswarm.config import ConfigError, Scenario
-from lmswarm.dynamics import rollout
-from lmswarm.iekf import IEKF, IEKFConfig, iekf_information, iekf_update
-from lmswarm.seeker import SeekerModel
+from lmswarm.estimation.iekf import IEKF, IEKFConfig, iekf_information, iekf_update
+from lmswarm.model.dynamics import rollout
+from lmswarm.model.seeker import SeekerModel
 
 SC = Scenario()
 SK = SeekerModel(SC.seeker, SC.quantizer, SC.prior)

@@ -9,11 +9,11 @@ import pytest
 from scipy.special import xlogy
 
 from lmswarm.config import Scenario
-from lmswarm.dynamics import all_sequences, rollout
-from lmswarm.filter import ParticleFilter
-from lmswarm.information import exact_information, rb_information
-from lmswarm.seeker import SeekerModel
-from lmswarm.simulator import simulate
+from lmswarm.estimation.filter import ParticleFilter
+from lmswarm.model.dynamics import all_sequences, rollout
+from lmswarm.model.seeker import SeekerModel
+from lmswarm.planning.information import exact_information, rb_information
+from lmswarm.sim.simulator import simulate
 
 SC = Scenario().replace(filter={"particles": 200})
 SK = SeekerModel(SC.seeker, SC.quantizer, SC.prior)

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from lmswarm.agent import AgentCore
-from lmswarm.codec import Codec
 from lmswarm.config import Scenario
-from lmswarm.packets import Psi
-from lmswarm.simulator import simulate
-from lmswarm.world import World
+from lmswarm.core.agent import AgentCore
+from lmswarm.model.world import World
+from lmswarm.sim.simulator import simulate
+from lmswarm.wire.codec import Codec
+from lmswarm.wire.packets import Psi
 from netem import LinkConfig, NetemConfig, load_netem
 
 SMALL = Scenario().replace(

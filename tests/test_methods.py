@@ -5,17 +5,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from lmswarm import config, methods
-from lmswarm.agent import AgentCore
+from lmswarm import config
 from lmswarm.cli import main
 from lmswarm.config import ConfigError, Scenario
-from lmswarm.dynamics import rollout
-from lmswarm.filter import ParticleFilter
-from lmswarm.iekf import IEKF
-from lmswarm.methods import GAUSSIAN, PARTICLES, Belief, Context, Method, Plan
-from lmswarm.record import Recorder
-from lmswarm.seeker import SeekerModel
-from lmswarm.simulator import simulate
+from lmswarm.core.agent import AgentCore
+from lmswarm.estimation.filter import ParticleFilter
+from lmswarm.estimation.iekf import IEKF
+from lmswarm.model.dynamics import rollout
+from lmswarm.model.seeker import SeekerModel
+from lmswarm.planning import methods
+from lmswarm.planning.methods import GAUSSIAN, PARTICLES, Belief, Context, Method, Plan
+from lmswarm.sim.record import Recorder
+from lmswarm.sim.simulator import simulate
 
 SMALL = Scenario().replace(
     filter={"particles": 100}, planner={"plan_particles": 50}, scenario={"n_steps": 8}

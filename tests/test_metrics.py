@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from lmswarm import metrics
 from lmswarm.config import Scenario
-from lmswarm.seeker import SeekerModel
+from lmswarm.estimation import metrics
+from lmswarm.model.seeker import SeekerModel
 
 
 def _fisher_every_outcome(model: SeekerModel, r: np.ndarray, poses: np.ndarray) -> np.ndarray:

@@ -552,7 +552,7 @@ def test_netem_is_standalone():
 def test_link_streams_spawn_from_the_given_seed_sequence():
     """Link i -> j draws from the seed's node extended by (i, j): lmswarm's link_seed(s, r) is
     the node (r, LINK) of the run's tree, and an int seed n is SeedSequence(n)."""
-    from lmswarm.streams import LINK, link_seed
+    from lmswarm.model.streams import LINK, link_seed
 
     cfg = NetemConfig(link=LinkConfig(loss=0.5, delay=0.1, jitter=0.05))
 

@@ -7,14 +7,13 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from lmswarm import methods
-from lmswarm.agent import AgentCore
 from lmswarm.config import Scenario
-from lmswarm.dynamics import all_sequences, feasible, inside, rollout, turn_circle_fits
-from lmswarm.filter import ParticleFilter
-from lmswarm.information import TAIL_THIN, exact_information, rb_information
-from lmswarm.methods import PARTICLES, Method, receding_horizon
-from lmswarm.planner import (
+from lmswarm.core.agent import AgentCore
+from lmswarm.estimation.filter import ParticleFilter
+from lmswarm.model.dynamics import all_sequences, feasible, inside, rollout, turn_circle_fits
+from lmswarm.model.seeker import SeekerModel
+from lmswarm.planning import methods
+from lmswarm.planning.horizon import (
     best_response,
     candidate_plans,
     coordinate_descent,
@@ -23,7 +22,8 @@ from lmswarm.planner import (
     random_action,
     with_tail,
 )
-from lmswarm.seeker import SeekerModel
+from lmswarm.planning.information import TAIL_THIN, exact_information, rb_information
+from lmswarm.planning.methods import PARTICLES, Method, receding_horizon
 
 DYN = Scenario().dynamics
 

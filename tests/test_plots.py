@@ -9,8 +9,8 @@ import pytest
 from matplotlib.figure import Figure
 
 from lmswarm.config import Scenario
-from lmswarm.plots import RunMap, covariance_ellipse, fig2, fig2_panels, fig3, route_panel
-from lmswarm.simulator import RunResult
+from lmswarm.sim.simulator import RunResult
+from lmswarm.viz.plots import RunMap, covariance_ellipse, fig2, fig2_panels, fig3, route_panel
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

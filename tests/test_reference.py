@@ -6,9 +6,9 @@ import numpy as np
 from test_filter import _measure, _model, _orbit
 
 from lmswarm.config import Scenario
-from lmswarm.reference import grid_posterior
-from lmswarm.seeker import SeekerModel
-from lmswarm.simulator import simulate
+from lmswarm.estimation.reference import grid_posterior
+from lmswarm.model.seeker import SeekerModel
+from lmswarm.sim.simulator import simulate
 
 
 def _brute(sk: SeekerModel, sc: Scenario, poses, o, center, half=80.0, n=50, na=40):

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from lmswarm.resampling import RESAMPLERS, ess_of, get_resampler, normalize
+from lmswarm.estimation.resampling import RESAMPLERS, ess_of, get_resampler, normalize
 
 
 def dirichlet_weights(rng: np.random.Generator, N: int) -> np.ndarray:

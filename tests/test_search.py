@@ -5,16 +5,16 @@ from __future__ import annotations
 import numpy as np
 
 from lmswarm.config import Scenario
-from lmswarm.dynamics import inside
-from lmswarm.planner import candidate_plans
-from lmswarm.search import (
+from lmswarm.model.dynamics import inside
+from lmswarm.model.seeker import SeekerModel
+from lmswarm.planning.horizon import candidate_plans
+from lmswarm.planning.search import (
     detection_probability,
     detection_time_value,
     detection_value,
     macro_plans,
     plan_search,
 )
-from lmswarm.seeker import SeekerModel
 
 SC = Scenario()
 DYN = SC.dynamics
@@ -54,7 +54,7 @@ def _two_clusters(rng, n=200):
 
 def _heading(A_row, s):
     """Yaw after the first planned action: below the start yaw means a right turn."""
-    from lmswarm.dynamics import step
+    from lmswarm.model.dynamics import step
 
     return step(s, A_row[0], DYN)[2]
 

@@ -15,10 +15,10 @@ import pytest
 from scipy import integrate, stats
 from scipy.special import xlogy
 
-from lmswarm.angles import wrap
 from lmswarm.config import Scenario
-from lmswarm.quantizer import cell_rule
-from lmswarm.seeker import Measurement, SeekerModel
+from lmswarm.model.angles import wrap
+from lmswarm.model.quantizer import cell_rule
+from lmswarm.model.seeker import Measurement, SeekerModel
 
 
 def make_model(bits: int = 4, fov_deg: float = 60.0, beyond_range: str = "silent"):

@@ -8,13 +8,13 @@ import json
 import numpy as np
 import pytest
 
-from lmswarm.agent import AgentCore
 from lmswarm.config import Scenario
-from lmswarm.dynamics import inside
-from lmswarm.montecarlo import run_montecarlo
-from lmswarm.packets import Psi
-from lmswarm.record import AGGREGATE_KEYS
-from lmswarm.simulator import simulate
+from lmswarm.core.agent import AgentCore
+from lmswarm.experiments.montecarlo import run_montecarlo
+from lmswarm.model.dynamics import inside
+from lmswarm.sim.record import AGGREGATE_KEYS
+from lmswarm.sim.simulator import simulate
+from lmswarm.wire.packets import Psi
 
 SMALL = Scenario().replace(
     filter={"particles": 100}, planner={"plan_particles": 50}, scenario={"n_steps": 8}
@@ -52,8 +52,8 @@ def test_run_structure(method, coordination):
 
 def test_coverage_agents_fly_the_offline_routes():
     """Every agent flies its part of the one GA plan, whatever it measures."""
-    from lmswarm.coverage import mission_routes
-    from lmswarm.world import World
+    from lmswarm.model.world import World
+    from lmswarm.planning.coverage import mission_routes
 
     sc = SMALL.replace(planner={"method": "coverage"})
     r = simulate(sc, 3)
@@ -103,8 +103,8 @@ def test_montecarlo_is_independent_of_jobs_and_resumes(tmp_path):
 
 def test_recorder_metrics_over_the_agents_that_finished():
     """An agent lost mid-run leaves NaN; the RMSE, entropy and CRB are those of the others."""
-    from lmswarm.record import Recorder, summary_json
-    from lmswarm.world import World
+    from lmswarm.model.world import World
+    from lmswarm.sim.record import Recorder, summary_json
 
     sc = SMALL.replace(scenario={"n_steps": 3, "agents": 3})
     w = World(sc, 0)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy import stats as sps
 
-from lmswarm.stats import (
+from lmswarm.experiments.stats import (
     error_at,
     error_auc,
     mean_interval,

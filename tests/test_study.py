@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from lmswarm.config import ConfigError, Scenario
-from lmswarm.store import DB_NAME, Store, decode_curves
-from lmswarm.study import FACTORS, Study, apply_factor, report_rows, run_study
+from lmswarm.experiments.store import DB_NAME, Store, decode_curves
+from lmswarm.experiments.study import FACTORS, Study, apply_factor, report_rows, run_study
 from netem import NetemConfig
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -175,7 +175,7 @@ def test_apply_factor_every_factor():
 
 @pytest.mark.parametrize(("loss", "burst"), [(0.3, 2.0), (0.3, 8.0), (0.5, 4.0), (0.1, 1.0)])
 def test_burst_keeps_the_mean_loss(loss, burst):
-    from lmswarm.streams import link_seed
+    from lmswarm.model.streams import link_seed
     from netem import Netem
 
     _, net = apply_factor(*apply_factor(Scenario(), NetemConfig(), "loss", loss), "burst", burst)
@@ -313,7 +313,7 @@ def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
     path = write(tmp_path, text)
     killed, clean = tmp_path / "killed", tmp_path / "clean"
     code = (
-        "from lmswarm.study import Study, run_study; "
+        "from lmswarm.experiments.study import Study, run_study; "
         f"run_study(Study.from_toml({str(path)!r}), {str(killed)!r}, jobs=1, progress=False)"
     )
     env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
@@ -353,7 +353,7 @@ def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
 # -- Dask ----------------------------------------------------------------------------------------
 def test_dask_cluster_gives_the_rows_of_local_processes(tmp_path, monkeypatch):
     distributed = pytest.importorskip("distributed")
-    import lmswarm.cluster
+    import lmswarm.experiments.cluster
 
     two = Study.from_toml(write(tmp_path, TINY.replace("replicates = 3", "replicates = 2")))
     one = Study.from_toml(
@@ -369,7 +369,7 @@ def test_dask_cluster_gives_the_rows_of_local_processes(tmp_path, monkeypatch):
         assert run_study(two, mixed, progress=False, dask=addr) == 4  # ... replicate 1 there
         assert run_study(two, mixed, progress=False, dask=addr) == 0
         # a worker with other code is refused before anything runs
-        monkeypatch.setattr(lmswarm.cluster, "code_digest", lambda: "0" * 16)
+        monkeypatch.setattr(lmswarm.experiments.cluster, "code_digest", lambda: "0" * 16)
         with pytest.raises(ConfigError, match="not this lmswarm"):
             run_study(two, tmp_path / "other", progress=False, dask=addr)
     assert full_rows(mixed) == full_rows(local)

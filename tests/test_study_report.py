@@ -12,10 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lmswarm import stats
-from lmswarm.store import Store, decode_curves
-from lmswarm.study import Study, report_rows, run_study
-from lmswarm.study.results import compare, load
+from lmswarm.experiments import stats
+from lmswarm.experiments.store import Store, decode_curves
+from lmswarm.experiments.study import Study, report_rows, run_study
+from lmswarm.experiments.study.results import compare, load
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -90,7 +90,7 @@ def test_plan_information_is_stored_and_reported(out):
     """Each replicate stores the information its swarm's plans added (the simulator's
     ``plan_information`` summed over the ticks, on its own stream: the other metrics are those
     of a run without it); the report shows it and pairs it."""
-    from lmswarm.simulator import simulate
+    from lmswarm.sim.simulator import simulate
 
     res = load(out)
     cell = res.by_id("loss=0.0")
@@ -111,7 +111,7 @@ def test_plan_information_is_stored_and_reported(out):
 def test_store_made_before_a_column_gains_it(tmp_path):
     import sqlite3
 
-    from lmswarm import store
+    from lmswarm.experiments import store
 
     old = [c for c in store._RUNS if c[0] != "plan_information"]
     con = sqlite3.connect(tmp_path / store.DB_NAME)

@@ -18,10 +18,10 @@ from agents.commands import CLI, agent_cmd, free_ports, loopback, world_cmd
 from agents.keys import write_key_file
 from agents.launcher import process_alive
 from agents.zconf import make_config
-from lmswarm.codec import Codec
 from lmswarm.config import Scenario
-from lmswarm.packets import Psi
-from lmswarm.simulator import simulate
+from lmswarm.sim.simulator import simulate
+from lmswarm.wire.codec import Codec
+from lmswarm.wire.packets import Psi
 
 pytestmark = pytest.mark.zenoh
 FAST = ["--particles", "60", "--quiet"]

@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = """
 import os, sys, time
 sys.path.insert(0, {root!r})
-from lmswarm.tasks import run_tasks
+from lmswarm.experiments.tasks import run_tasks
 
 def slow(t):
     open(os.path.join({out!r}, f"started-{{t}}"), "w").close()

@@ -22,8 +22,8 @@ from agents.timeline import (
     run_schedules,
 )
 from lmswarm.config import Scenario
-from lmswarm.coordination import Schedule, schedule
-from lmswarm.simulator import simulate
+from lmswarm.planning.coordination import Schedule, schedule
+from lmswarm.sim.simulator import simulate
 
 MS = 1e-3
 

@@ -13,8 +13,8 @@ from agents import protocol as P
 from agents.commands import CLI, agent_cmd, loopback, world_cmd
 from agents.keys import write_key_file
 from agents.watch import SwarmView, render
-from lmswarm.codec import Codec
-from lmswarm.packets import Psi
+from lmswarm.wire.codec import Codec
+from lmswarm.wire.packets import Psi
 
 SEAL = P.Sealer(b"k" * 16, b"n" * 16)  # the watch reads without checking the tag
 

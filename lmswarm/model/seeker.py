@@ -1,0 +1,392 @@
+"""Passive seeker (eqs. 4-8) and the likelihood of its K-bit quantized output (eqs. 20-21).
+
+A measurement taken at pose ``[x, y, phi]`` of an emitter ``r = [x_T, y_T, alpha]`` is either
+"no detection" or a detection ``(rss, bear)``. Broadcast and fused measurements are
+quantized: one *outcome* integer per measurement,
+
+    o = a * L + b   for a detection in rss cell a and relative-bearing cell b,
+    o = L * L       (``NO_DET``) for no detection,
+
+so a pose has ``L*L + 1`` outcomes. Their probabilities for N particles at P poses come from
+two factor tables (rss and bearing are independent given r):
+
+    P(o = a L + b | r) = Pr[a] * Pb[b],   P(NO_DET | r) = 1 - sum(Pr) * sum(Pb),
+
+with ``Pr[a]`` the mass of rss cell a (zero beyond range_max under ``beyond_range="silent"``)
+and ``Pb[b]`` the mass of bearing cell b of the wrapped mixture noise (eq. 7), the detection
+conditions of eq. 8 folded in (rss >= 0, |bear - phi| <= phi_fov on the noisy values).
+
+The planner reads all of these from :class:`CellTables`, interpolation tables over the two
+numbers through which a particle enters them at a pose (its mean rss m and relative bearing
+delta); with the ``"bounded"`` cell rule their width does not grow with L.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import NamedTuple
+
+import numpy as np
+from scipy.special import ndtr, ndtri, stdtr, xlogy
+
+from lmswarm.config import PriorConfig, QuantizerConfig, SeekerConfig
+from lmswarm.model.angles import wrap
+from lmswarm.model.quantizer import Quantizer, cell_rule
+
+RULES = ("bounded", "all")
+"""Cell rules of :class:`CellTables`: ``"all"`` enumerates every cell (the reference),
+``"bounded"`` at most 67 rss x 8 bearing representative cells whatever L (32 x 6 at K = 5,
+64 x 6 at K = 6, 65 x 6 at K = 7, 67 x 6 at K = 8)."""
+RSS_NODES = 32  # the bounded rule sums every rss cell up to L = RSS_NODES, then
+RSS_STEP = 0.7  # ... a lattice of every g-th cell, g cells about RSS_STEP * sigma_rss wide
+BEAR_NODES = 6  # ... and every bearing cell up to L = 8, then 6 Gauss nodes, one panel
+
+_LN10 = math.log(10.0)
+
+
+@dataclass(frozen=True, slots=True)
+class Measurement:
+    """A raw seeker reading: ``detected`` with ``rss`` and absolute bearing ``bear`` (rad)."""
+
+    detected: bool
+    rss: float = 0.0
+    bear: float = 0.0
+
+
+@lru_cache(maxsize=8)
+def _wrapped_cdf_table(xi: float, df: float, scale: float, sd: float, n: int = 8193):
+    """Grid and values of G on [-pi, pi]: the CDF of the bearing noise w wrapped to the circle.
+
+    G(x) = sum_k F(x + 2 pi k) - F(-pi + 2 pi k), F the mixture CDF of eq. 7
+    (xi * t_df(scale) + (1 - xi) * N(0, sd^2)); G(-pi) = 0, G(pi) = 1.
+    """
+    grid = np.linspace(-np.pi, np.pi, n)
+    k = np.arange(-40, 41)[:, None] * 2 * np.pi
+
+    def F(x):
+        return xi * stdtr(df, x / scale) + (1 - xi) * ndtr(x / sd)
+
+    G = (F(grid[None, :] + k) - F(-np.pi + k)).sum(axis=0)
+    G = (G - G[0]) / (G[-1] - G[0])
+    G.setflags(write=False)
+    return grid, G
+
+
+class SeekerModel:
+    """Seeker sampling and quantized likelihoods, vectorized over particles and poses."""
+
+    def __init__(self, seeker: SeekerConfig, quantizer: QuantizerConfig, prior: PriorConfig):
+        self.cfg = seeker
+        self.quantizer = q = Quantizer(quantizer, seeker, prior)
+        self.L, self.NO_DET, self.n_outcomes = q.L, q.NO_DET, q.n_outcomes
+        self.fov, self.rss_max = q.fov, q.rss_max
+        self.rss_edges, self.bear_edges = q.rss_edges, q.bear_edges
+        grid, G = _wrapped_cdf_table(seeker.xi, seeker.t_df, seeker.t_scale, seeker.gauss_sd)
+        # the table extended by periodicity to [-3 pi, 3 pi] for branch-free interpolation
+        n = grid.size - 1
+        self._Gx = np.concatenate([G[:-1] - 1.0, G[:-1], G + 1.0])
+        self._dGx = np.diff(self._Gx)
+        self._Gx_grid = np.linspace(-3 * np.pi, 3 * np.pi, self._Gx.size)  # where _Gx is
+        self._inv_h = n / (2 * np.pi)
+        assert self._Gx.size == 3 * n + 1
+        self._silent = seeker.beyond_range == "silent"
+        # the planner's tables are built with the model (shared by equal models), so the
+        # first planning decision costs what the others do (a swarm agent plans on a deadline)
+        self._tables: dict[str, CellTables] = {"bounded": CellTables(self, "bounded")}
+
+    def tables(self, rule: str = "bounded") -> CellTables:
+        """The planner's :class:`CellTables` under cell rule ``rule`` (one of :data:`RULES`)."""
+        if rule not in RULES:
+            raise ValueError(f"cell rule must be one of {list(RULES)}, not {rule!r}")
+        if rule not in self._tables:
+            self._tables[rule] = CellTables(self, rule)
+        return self._tables[rule]
+
+    # -- noise ---------------------------------------------------------------------------
+    def G(self, x: np.ndarray) -> np.ndarray:
+        """Wrapped-noise CDF extended to the real line: G(x + 2 pi) = G(x) + 1.
+
+        Linear interpolation in a uniform table over [-3 pi, 3 pi] (error < 1e-7), which
+        covers every argument the likelihoods form; others are reduced by periodicity.
+        """
+        x = np.asarray(x, dtype=float)
+        if x.size and np.max(np.abs(x)) >= 3 * np.pi:
+            n = np.floor((x + np.pi) / (2 * np.pi))
+            return n + self.G(x - 2 * np.pi * n)
+        u = (x + 3 * np.pi) * self._inv_h
+        i = u.astype(np.int64)
+        np.clip(i, 0, self._Gx.size - 2, out=i)
+        return np.take(self._Gx, i) + (u - i) * np.take(self._dGx, i)
+
+    def sample_noise(self, rng: np.random.Generator, size=None) -> np.ndarray:
+        """Bearing noise w of eq. 7: t_df with probability xi, else Gaussian."""
+        c = self.cfg
+        t = rng.standard_t(c.t_df, size=size) * c.t_scale
+        g = rng.normal(0.0, c.gauss_sd, size=size)
+        return np.where(rng.random(size=size) < c.xi, t, g)
+
+    # -- geometry ------------------------------------------------------------------------
+    def _geometry(self, X: np.ndarray, poses: np.ndarray):
+        """Mean rss ``m``, in-range mask and relative true bearing for ``X:(N,3)``, ``poses:(P,3)``.
+
+        Returns arrays of shape (P, N).
+        """
+        c = self.cfg
+        dx = X[None, :, 0] - poses[:, None, 0]
+        dy = X[None, :, 1] - poses[:, None, 1]
+        dist = np.hypot(dx, dy)
+        rng_ = np.maximum(c.range_max - dist, 0.0)  # eq. 5, max(range_max - dist, 0)
+        m = c.mu * np.log1p(rng_ / X[None, :, 2]) / _LN10  # eq. 4 mean
+        inr = dist < c.range_max if self._silent else np.ones_like(dist, dtype=bool)
+        delta = np.arctan2(dy, dx) - poses[:, None, 2]  # eq. 6, relative to heading
+        # both angles lie in (-pi, pi], so one shift wraps the difference
+        delta -= (2 * np.pi) * (delta > np.pi)
+        delta += (2 * np.pi) * (delta <= -np.pi)
+        return m, inr, delta
+
+    # -- sampling ------------------------------------------------------------------------
+    def sample(self, rng: np.random.Generator, pose: np.ndarray, r: np.ndarray) -> Measurement:
+        """Draw one raw measurement at ``pose : (3,)`` of the emitter ``r : (3,)`` (eqs. 4-8)."""
+        pose = np.asarray(pose, dtype=float).reshape(1, 3)
+        m, inr, delta = self._geometry(np.asarray(r, dtype=float).reshape(1, 3), pose)
+        rss = float(m[0, 0] + self.cfg.sigma_rss * rng.standard_normal())  # eq. 4
+        rel = float(wrap(delta[0, 0] + self.sample_noise(rng)))  # eqs. 6-7
+        detected = bool(inr[0, 0]) and rss >= 0.0 and abs(rel) <= self.fov  # eq. 8
+        if not detected:
+            return Measurement(False)
+        return Measurement(True, rss, float(wrap(rel + pose[0, 2])))
+
+    def quantize(self, z: Measurement, phi: float) -> int:
+        """Outcome index of ``z`` taken with heading ``phi`` (eq. 20)."""
+        return self.quantizer.quantize(z.detected, z.rss, z.bear, phi)
+
+    # -- likelihood tables ---------------------------------------------------------------
+    def cell_probs(self, X: np.ndarray, poses: np.ndarray):
+        """Factor tables of eq. 21 for particles ``X : (N, 3)`` at ``poses : (P, 3)``.
+
+        Returns ``Pr : (P, N, L)`` (rss cell masses, zero out of range) and
+        ``Pb : (P, N, L)`` (bearing cell masses). Outcome probabilities are
+        ``Pr[..., a] * Pb[..., b]`` and ``1 - Pr.sum(-1) * Pb.sum(-1)`` for no detection.
+        """
+        m, inr, delta = self._geometry(X, np.atleast_2d(poses))
+        s = self.cfg.sigma_rss
+        # p(a | r) = F(q_{a+1}) - F(q_a) written as ndtr(m - q_a) - ndtr(m - q_{a+1}) (eq. 21)
+        Fr = ndtr((m[..., None] - self.rss_edges) / s)
+        Pr = (Fr[..., :-1] - Fr[..., 1:]) * inr[..., None]
+        Gb = self.G(self.bear_edges - delta[..., None])
+        Pb = np.diff(Gb, axis=-1)
+        return np.maximum(Pr, 0.0), np.maximum(Pb, 0.0)
+
+    def outcome_probs(self, X: np.ndarray, poses: np.ndarray) -> np.ndarray:
+        """Probabilities of every outcome, ``(P, N, L*L + 1)`` (the last is no detection)."""
+        Pr, Pb = self.cell_probs(X, poses)
+        P, N, L = Pr.shape
+        out = np.empty((P, N, L * L + 1))
+        out[..., :-1] = (Pr[..., :, None] * Pb[..., None, :]).reshape(P, N, L * L)
+        out[..., -1] = np.clip(1.0 - Pr.sum(-1) * Pb.sum(-1), 0.0, 1.0)
+        return out
+
+    def prob(self, X: np.ndarray, poses: np.ndarray, outcomes: np.ndarray) -> np.ndarray:
+        """P(o_m | r_n, pose_m) for ``X : (N, 3)``, ``poses : (M, 3)``, ``outcomes : (M,)``.
+
+        Returns ``(N, M)``. Computes only the cells observed, so the cost is O(N M).
+        """
+        poses = np.atleast_2d(poses)
+        o = np.asarray(outcomes, dtype=np.int64).reshape(-1)
+        m, inr, delta = self._geometry(X, poses)  # (M, N)
+        s = self.cfg.sigma_rss
+        det = o != self.NO_DET
+        a = np.where(det, o // self.L, 0)
+        b = np.where(det, o % self.L, 0)
+        lo = np.where(det, self.rss_edges[a], 0.0)[:, None]
+        hi = np.where(det, self.rss_edges[a + 1], np.inf)[:, None]
+        blo = np.where(det, self.bear_edges[b], -self.fov)[:, None]
+        bhi = np.where(det, self.bear_edges[b + 1], self.fov)[:, None]
+        pr = ndtr((m - lo) / s) - ndtr((m - hi) / s)  # cell mass (all of rss >= 0 for NO_DET)
+        pb = self.G(bhi - delta) - self.G(blo - delta)
+        pdet = inr * pr * pb
+        p = np.where(det[:, None], pdet, 1.0 - pdet)
+        return np.clip(p, 0.0, 1.0).T
+
+    def loglik(
+        self, X: np.ndarray, poses: np.ndarray, outcomes: np.ndarray, floor: float = 0.0
+    ) -> np.ndarray:
+        """sum_m log max(P(o_m | r_n), floor) over measurements, ``(N,)`` (eqs. 19, 21)."""
+        if len(outcomes) == 0:
+            return np.zeros(len(X))
+        p = self.prob(X, poses, outcomes)
+        with np.errstate(divide="ignore"):
+            return np.log(np.maximum(p, floor)).sum(axis=1)
+
+
+class Located(NamedTuple):
+    """Where particles fall in the tables of :class:`CellTables`: rows ``i`` over m (the
+    zero row for particles out of range) and ``j`` over delta, ``(P, N)`` each."""
+
+    i: np.ndarray
+    j: np.ndarray
+
+    def take(self, idx) -> Located:
+        """The rows ``idx`` of the pose axis (or any index of both arrays)."""
+        return Located(self.i[idx], self.j[idx])
+
+
+@lru_cache(maxsize=4)
+def _tables(model_key: tuple, rule: str):
+    """Tables of :class:`CellTables`, shared by every model with the same parameters."""
+    (sigma, rss_edges, bear_edges, fov, Gkey) = model_key
+    rss_edges, bear_edges = np.array(rss_edges), np.array(bear_edges)
+    grid, G = _wrapped_cdf_table(*Gkey)
+
+    def Gf(x):  # the wrapped CDF extended by periodicity (the exact values, not the table)
+        n = np.floor((x + np.pi) / (2 * np.pi))
+        return n + np.interp(x - 2 * np.pi * n, grid, G)
+
+    hm = 0.01
+    mg = np.arange(0.0, rss_edges[-2] + 10 * sigma + 2 * hm, hm)
+    dg = np.linspace(-np.pi, np.pi, 4097)
+
+    # every cell's mass from the CDFs at the edges (eq. 21): N(m, sigma^2) for rss, the
+    # wrapped noise shifted by delta for the relative bearing
+    R = -np.diff(ndtr((mg[:, None] - rss_edges) / sigma), axis=1)
+    B = np.diff(Gf(bear_edges - dg[:, None]), axis=1)
+    R, B = np.maximum(R, 0.0), np.maximum(B, 0.0)
+    nodes = (RSS_NODES, BEAR_NODES) if rule == "bounded" else (np.inf, np.inf)
+    L = rss_edges.size - 1
+    g = max(1, int(RSS_STEP * sigma * L / rss_edges[-2] + 0.5)) if L > 1 else 1
+    lo, hi, wr = cell_rule(rss_edges, nodes[0] if g > 1 else np.inf, g, open_top=True)
+    q = np.searchsorted(rss_edges, lo + 1e-9 * sigma) - 1  # the rss nodes are whole cells
+    assert np.allclose(rss_edges[q], lo) and np.allclose(rss_edges[q + 1], hi)
+    Rq = R[:, q]
+    lo, hi, wb = cell_rule(bear_edges, nodes[1] if L > 8 else np.inf)
+    Bq = B.copy() if lo.size == L else np.maximum(Gf(hi - dg[:, None]) - Gf(lo - dg[:, None]), 0)
+    # masses below 1e-12 (a contribution below 3e-11 nat) are set to 0: as float32 their
+    # products would be subnormal numbers, which cost ~100x as much arithmetic
+    Rq[Rq < 1e-12], Bq[Bq < 1e-12] = 0.0, 0.0
+    # per-particle sums: S~ = sum w P, H~ = -sum w P log P under the rule, and the exact
+    # detection factors P(rss >= 0 | m), P(|bear - phi| <= fov | delta)
+    RX = np.column_stack([Rq @ wr, -xlogy(Rq, Rq) @ wr, ndtr(mg / sigma), Rq])
+    BX = np.column_stack([Bq @ wb, -xlogy(Bq, Bq) @ wb, Gf(fov - dg) - Gf(-fov - dg), Bq])
+    # rows over which each rss node has mass, for leaving out nodes no particle reaches
+    has = Rq > 0
+    span = np.stack([has.argmax(0), has.shape[0] - 1 - has[::-1].argmax(0)])
+    f32 = np.float32
+    R, RX = (np.vstack([T, np.zeros(T.shape[1])]).astype(f32) for T in (R, RX))  # + zero row
+    out = (R, B.astype(f32), RX, BX.astype(f32), wr.astype(f32), wb.astype(f32), span)
+    for T in out:
+        T.setflags(write=False)
+    return hm, len(dg) - 1, out
+
+
+class CellTables:
+    """The planner's view of the quantized likelihood, tabulated over m and delta.
+
+    At a pose a particle enters every cell mass only through its mean rss m (eq. 4) and
+    relative bearing delta (eq. 6), and whether it is in range, so each per-particle
+    quantity is a row of a table over m or over delta, read at the nearest grid point
+    (steps of 0.01 in m against sigma_rss = 3, of 2 pi / 4096 in delta; a particle out of
+    range reads a row of zeros):
+
+    * ``R : (Gm + 1, L)``, ``B : (Gd, L)``: every cell's mass, for drawing the conditioning
+      outcomes and weighing particles by them (:meth:`sample`, :meth:`lik`);
+    * ``RX : (Gm + 1, 3 + Qr)``, ``BX : (Gd, 3 + Qb)``: S~ = sum_q w_q P_q,
+      H~ = -sum_q w_q P_q log P_q, the exact detection factor (P(rss >= 0 | m),
+      P(|bear - phi| <= phi_fov | delta)), then the masses of the rule's representative cells
+      (:func:`~lmswarm.model.quantizer.cell_rule`, weights ``wr``, ``wb``) (:meth:`rows`).
+
+    Reading the nearest row moves a particle's m by at most 0.005 and its delta by 8e-4 rad,
+    for the marginal and the conditional entropies alike. Shared between equal models.
+    """
+
+    def __init__(self, model: SeekerModel, rule: str):
+        c = model.cfg
+        key = (
+            c.sigma_rss,
+            tuple(model.rss_edges),
+            tuple(model.bear_edges),
+            model.fov,
+            (c.xi, c.t_df, c.t_scale, c.gauss_sd),
+        )
+        self.model, self.rule, self.L = model, rule, model.L
+        hm, nd, out = _tables(key, rule)
+        self.R, self.B, self.RX, self.BX, self.wr, self.wb, self._span = out
+        self._Rf, self._Bf = self.R.ravel(), self.B.ravel()  # read at i * L + a
+        self._Rd, self._Bd = self.RX[:, 2].copy(), self.BX[:, 2].copy()
+        self._inv_hm, self._inv_hd = 1.0 / hm, nd / (2 * np.pi)
+        self.Qr, self.Qb = self.wr.size, self.wb.size
+        self._zero = self.R.shape[0] - 1  # the row of zeros
+
+    def locate(self, X: np.ndarray, poses: np.ndarray) -> Located:
+        """Table rows of particles ``X : (N, 3)`` seen from ``poses : (P, 3)``."""
+        m, inr, delta = self.model._geometry(X, np.atleast_2d(poses))
+        i = np.minimum((m * self._inv_hm + 0.5).astype(np.int64), self._zero - 1)
+        i[~inr] = self._zero
+        j = ((delta + np.pi) * self._inv_hd + 0.5).astype(np.int64)
+        return Located(i, j)
+
+    def reached(self, loc: Located) -> slice:
+        """The rss nodes some in-range particle gives mass above 1e-12 (a contiguous run)."""
+        i = loc.i[loc.i < self._zero]
+        if i.size == 0:
+            return slice(0, 0)
+        q = np.flatnonzero((self._span[1] >= i.min()) & (self._span[0] <= i.max()))
+        return slice(int(q[0]), int(q[-1]) + 1) if q.size else slice(0, 0)
+
+    def rows(self, loc: Located, cols: slice = slice(None)):
+        """The rule's rows: ``Pr : (P, N, Qr)`` (rss nodes ``cols``), ``Pb : (P, N, Qb)``, the
+        no-detection probability ``nd`` and the entropy ``Hc`` of each particle's outcome
+        under the rule, ``(P, N)`` each.
+
+        Hc = -sum_qr w_q v_r Pr_q Pb_r log(Pr_q Pb_r) - nd log nd = H~r S~b + H~b S~r + h(nd).
+        """
+        c0, c1, _ = cols.indices(self.Qr)
+        # fancy indexing gathers whole rows (memcpy each); np.take along axis 0 copies element
+        # by element, 3x slower for the 67-wide rows at K = 6-8
+        r = self.RX[loc.i]
+        b = self.BX[loc.j]
+        nd = np.clip(1.0 - r[..., 2] * b[..., 2], 0.0, 1.0)
+        Hc = r[..., 1] * b[..., 0] + b[..., 1] * r[..., 0] - xlogy(nd, nd)
+        return r[..., 3 + c0 : 3 + c1], b[..., 3:], nd, Hc
+
+    def no_detection(self, loc: Located) -> np.ndarray:
+        """P(no detection | r_n), ``(P, N)``: 1 - P(in range, rss >= 0) P(in view)."""
+        sr, sb = np.take(self._Rd, loc.i), np.take(self._Bd, loc.j)
+        return np.clip(1.0 - sr * sb, 0.0, 1.0)
+
+    def sample(self, loc: Located, anc: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """Outcomes drawn at each pose from particles ``anc : (S,)`` with uniforms ``U``.
+
+        ``U : (P, S, 3)``: detection with probability P(det | r); then, by inverse CDF, the
+        rss from N(m, sigma^2) given rss >= 0 and the relative bearing delta + w given
+        |delta + w| <= phi_fov (eqs. 4-8), quantized (eq. 20): O(1) per draw whatever L.
+        Returns ``(P, S)`` ints (``L*L`` for no detection).
+        """
+        model, L = self.model, self.L
+        a_loc = loc.take((slice(None), anc))
+        det = U[..., 0] < 1.0 - self.no_detection(a_loc)
+        m = np.minimum(a_loc.i, self._zero - 1) / self._inv_hm  # the rows' m and delta
+        delta = a_loc.j / self._inv_hd - np.pi
+        s = model.cfg.sigma_rss
+        lo = ndtr(-m / s)  # P(rss < 0 | m)
+        rss = m + s * ndtri(np.minimum(lo + U[..., 1] * (1.0 - lo), 1.0))  # eq. 4, rss >= 0
+        a = np.clip(rss * (L / model.rss_max), 0, L - 1).astype(np.int64)  # eq. 20
+        G0, G1 = model.G(-model.fov - delta), model.G(model.fov - delta)
+        w = np.interp(G0 + U[..., 2] * (G1 - G0), model._Gx, model._Gx_grid)  # eq. 7, in view
+        b = np.clip((delta + w + model.fov) * (L / (2 * model.fov)), 0, L - 1).astype(np.int64)
+        return np.where(det, a * L + b, L * L)
+
+    def lik(self, loc: Located, o: np.ndarray, nd: np.ndarray | None = None) -> np.ndarray:
+        """p(o_ps | r_n) for outcomes ``o : (P, S)`` at the located poses: ``(P, S, N)``.
+
+        ``nd`` is :meth:`no_detection` of ``loc`` when the caller has it already.
+        """
+        L = self.L
+        det = o < L * L
+        a = np.where(det, o // L, 0)[:, :, None]
+        b = np.where(det, o % L, 0)[:, :, None]
+        pr = np.take(self._Rf, loc.i[:, None, :] * L + a)  # (P, S, N)
+        pb = np.take(self._Bf, loc.j[:, None, :] * L + b)
+        nd = self.no_detection(loc) if nd is None else nd
+        return np.where(det[..., None], pr * pb, nd[:, None, :])

@@ -1,0 +1,181 @@
+"""Mutual information between planned quantized measurements and the emitter (eqs. 9, 12, 15).
+
+The planning objective of agent i is the information its plan adds given the plans of the
+agents before it (chain rule as `READING.md` corrects eq. 12):
+
+    I(R; Z^i | Z^1..Z^{i-1}) = I(R; Z^1..Z^i) - I(R; Z^1..Z^{i-1}),
+
+where each Z is a horizon of quantized measurements (``L*L + 1`` outcomes each) taken at
+poses known from the plans. Both estimators take a particle belief ``X : (N, 3)``,
+``W : (N,)``, the *fixed* poses of the earlier agents' plans ``(F, 3)`` and candidate pose
+sequences ``(C, M, 3)``, and return the added information for each candidate, in nats.
+
+* :func:`exact_information` enumerates every joint outcome: exact for the particle belief,
+  tractable only for one or two symbols.
+* :func:`rb_information` is the Rao-Blackwellized estimator: the chain rule over the
+  candidate's symbols, I = sum_j E[I(R; Z_j | Z_<j)], each symbol's conditional information
+  computed by summing over its outcomes, only the conditioning symbols sampled (``S`` draws
+  from the belief's predictive), with common random numbers across candidates and the sums
+  shared along the prefix tree of the candidates' action sequences.
+
+The sum over a symbol's L*L outcomes is the one cost that grew with L (4^K). It is taken
+over the cell rule of :class:`~lmswarm.model.seeker.CellTables`: every cell (``rule="all"``, the
+reference) or (``"bounded"``, the default) every cell up to L = 32 rss x 8 bearing levels
+and beyond that representative cells - a lattice of every g-th rss cell, g cells about
+0.7 sigma_rss wide, with Gregory end corrections, and 6 Gauss-Legendre bearing cells - at
+most 67 x 6 whatever K. H(Z) and E[H(Z | R)] are summed by the same rule, so I stays the
+information of the K-bit measurements (measured at K = 1-8 within 1.4e-4 nat of the
+every-cell sum and, for one symbol, 1.2e-4 nat of exact enumeration,
+``benchmarks/accuracy_information.py``); the conditioning symbols are drawn and weighed
+cell by cell at K bits, at O(1) cost each.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.special import xlogy
+
+from lmswarm.estimation.resampling import systematic
+from lmswarm.model.seeker import SeekerModel
+
+#: the last ``tail`` symbols of a candidate (``planner.tail``) are estimated on every
+#: TAIL_THIN-th conditioning sample: S / TAIL_THIN draws
+TAIL_THIN = 4
+
+
+def _information(
+    W: np.ndarray, Pr: np.ndarray, Pb: np.ndarray, nd: np.ndarray, Hc: np.ndarray, wr, wb
+) -> np.ndarray:
+    """I(R; Z) = H(Z) - E[H(Z | R)] under weight rows ``W : (P, S, N)``: ``(P, S)``.
+
+    The outcome marginal p(q, r) = sum_n W_n Pr[n, q] Pb[n, r] over the cell rule's
+    representative cells (``Pr : (P, N, Qr)``, ``Pb : (P, N, Qb)``, weights ``wr``, ``wb``)
+    is one batched matrix product per pose, (W x Pb) @ Pr, in float32 (probabilities need no
+    more); H(Z) = -sum_qr wr_q wb_r p log p - p_nd log p_nd, the no-detection mass
+    p_nd = W @ nd exact; E[H(Z | R)] = W @ Hc (``nd, Hc : (P, N)``).
+    """
+    P, S, N = W.shape
+    Qb = Pb.shape[-1]
+    PbT = np.ascontiguousarray(Pb.transpose(0, 2, 1))
+    T = (W[:, :, None, :] * PbT[:, None, :, :]).reshape(P, S * Qb, N)
+    M = np.matmul(T, Pr).reshape(P, S, Qb * Pr.shape[-1])  # p(r, q) for each sample
+    mlogm = M * np.log(np.maximum(M, np.float32(1e-30)))
+    w = np.outer(wb, wr).ravel()
+    side = np.matmul(W, np.stack([nd, Hc], axis=-1))  # (P, S, 2): p_nd, E[H(Z | R)]
+    pnd = np.clip(side[..., 0], 0.0, 1.0).astype(float)
+    return -(np.matmul(mlogm, w).astype(float) + xlogy(pnd, pnd)) - side[..., 1]
+
+
+def _normalize_rows(lw: np.ndarray) -> np.ndarray:
+    """Rows of weights from log-weights, float32 (what the products need); weights below
+    1e-12 are set to 0 (as float32 their products would be slow subnormal numbers)."""
+    w = np.exp(lw - lw.max(axis=-1, keepdims=True))
+    w /= w.sum(axis=-1, keepdims=True)
+    w[w < 1e-12] = 0.0
+    return w.astype(np.float32)
+
+
+def rb_information(
+    model: SeekerModel,
+    X: np.ndarray,
+    W: np.ndarray,
+    fixed: np.ndarray,
+    keys: np.ndarray,
+    poses: np.ndarray,
+    S: int,
+    rng: np.random.Generator,
+    rule: str = "bounded",
+    tail: int = 0,
+) -> np.ndarray:
+    """Rao-Blackwellized estimate of I(R; Z_cand | Z_fixed) for each candidate, ``(C,)``.
+
+    X : (N, 3) particles, W : (N,) weights, fixed : (F, 3) poses of earlier agents' plans,
+    keys : (C, M) action indices identifying each candidate's prefixes (equal prefixes must
+    have equal poses), poses : (C, M, 3) the candidate's measurement poses, S samples.
+    ``rule`` is the cell rule of each symbol's sum over outcomes (:data:`seeker.RULES`):
+    ``"bounded"`` (cost independent of L) or ``"all"`` (every cell, the reference). The
+    conditioning outcomes are always drawn and weighed cell by cell, so either way the
+    estimate is of the information of the K-bit measurements.
+    """
+    tab = model.tables(rule)
+    C, M = keys.shape
+    anc = systematic(W, rng, S)  # particles the conditioning symbols are drawn from
+    fixed = np.asarray(fixed, dtype=float).reshape(-1, 3)
+    # conditioning log-weights, one row per sample; with nothing fixed the rows are equal
+    lw = np.log(np.maximum(W, 1e-300))[None, :]
+    if fixed.shape[0]:
+        lw = np.repeat(lw, S, axis=0)
+        loc = tab.locate(X, fixed)  # (F, N)
+        zf = tab.sample(loc, anc, rng.random((fixed.shape[0], S, 3)))
+        with np.errstate(divide="ignore"):
+            lw += np.log(tab.lik(loc, zf)).sum(axis=0)
+    # prefix tree over the candidates. A node's weights p(r | z_<j) depend only on its
+    # parent's path, so they are formed once per parent: lw_par, W_par : (n_par, S, N)
+    total = np.zeros(C)
+    lw_par = lw[None]
+    W_par = _normalize_rows(lw_par)
+    parent_of = np.zeros(C, dtype=np.int64)
+    for j in range(M):
+        uniq, first, inv = np.unique(
+            keys[:, : j + 1], axis=0, return_index=True, return_inverse=True
+        )
+        inv = inv.reshape(-1)
+        par = parent_of[first]  # parent node of each new node
+        loc = tab.locate(X, poses[first, j])  # (n, N)
+        cols = tab.reached(loc)
+        Pr, Pb, nd, Hc = tab.rows(loc, cols)
+        # I(R; Z_j | z_<j) = H(Z_j | z_<j) - E[H(Z_j | R) | z_<j], both under the cell rule
+        mi = _information(W_par[par], Pr, Pb, nd, Hc, tab.wr[cols], tab.wb)
+        total += mi.mean(axis=1)[inv]
+        if j + 1 < M:
+            if j + 1 == M - tail:
+                # the tail's symbols are conditioned on every TAIL_THIN-th sample (anc is
+                # systematic, so a stride of it is a systematic subsample: still unbiased)
+                anc, lw_par = anc[::TAIL_THIN], lw_par[:, ::TAIL_THIN]
+            U = rng.random((len(anc), 3))  # common random numbers across the nodes of step j
+            z = tab.sample(loc, anc, np.broadcast_to(U, (uniq.shape[0], len(anc), 3)))
+            with np.errstate(divide="ignore"):
+                lw_par = lw_par[par] + np.log(tab.lik(loc, z, nd))  # p(r | z_<=j), unnormalized
+            W_par = _normalize_rows(lw_par)
+            parent_of = inv
+    return np.maximum(total, 0.0)
+
+
+def exact_information(
+    model: SeekerModel,
+    X: np.ndarray,
+    W: np.ndarray,
+    fixed: np.ndarray,
+    poses: np.ndarray,
+    max_cells: float = 3e7,
+) -> np.ndarray:
+    """I(R; Z_cand | Z_fixed) by enumerating all joint outcomes, ``(C,)``.
+
+    Exact for the particle belief. Outcomes impossible under every particle are pruned;
+    raises ValueError when N times the joint outcome count exceeds ``max_cells``.
+    """
+    fixed = np.asarray(fixed, dtype=float).reshape(-1, 3)
+    poses = np.asarray(poses, dtype=float)
+    base = _joint_information(model, X, W, fixed, max_cells) if fixed.shape[0] else 0.0
+    out = np.empty(poses.shape[0])
+    for c in range(poses.shape[0]):
+        out[c] = (
+            _joint_information(model, X, W, np.concatenate([fixed, poses[c]]), max_cells) - base
+        )
+    return out
+
+
+def _joint_information(
+    model: SeekerModel, X: np.ndarray, W: np.ndarray, poses: np.ndarray, max_cells: float
+) -> float:
+    """I(R; Z_1..Z_m) = H(Z_1..Z_m) - sum_j H(Z_j | R) (measurements independent given r)."""
+    P = model.outcome_probs(X, poses)  # (m, N, O)
+    Hcond = float(np.sum(W * -xlogy(P, P).sum(-1)))
+    J = W[:, None]
+    for j in range(P.shape[0]):
+        Pj = P[j][:, P[j].max(axis=0) > 1e-15]  # prune impossible outcomes
+        if J.shape[1] * Pj.shape[1] * X.shape[0] > max_cells:
+            raise ValueError("exact information is intractable here; use the rb estimator")
+        J = (J[:, :, None] * Pj[:, None, :]).reshape(X.shape[0], -1)
+    pz = J.sum(axis=0)
+    return float(-xlogy(pz, pz).sum() - Hcond)

@@ -1,0 +1,1 @@
+"""The in-process simulator (virtual clock) and the run record it fills."""

@@ -1,0 +1,1 @@
+"""What agents say to each other: the Psi packet (eq. 13) and its byte codec."""
