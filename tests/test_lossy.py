@@ -6,8 +6,8 @@ import numpy as np
 
 from lmswarm.config import Scenario
 from lmswarm.core.agent import AgentCore
-from lmswarm.model.world import World
 from lmswarm.sim.simulator import simulate
+from lmswarm.sim.testing import Lockstep
 from lmswarm.wire.codec import Codec
 from lmswarm.wire.packets import Psi
 from netem import LinkConfig, NetemConfig, load_netem
@@ -17,33 +17,11 @@ SMALL = Scenario().replace(
 )
 
 
-def lockstep(sc: Scenario, seed: int) -> np.ndarray:
-    """Reference: the perfect-communication loop, packets handed over in order (via bytes)."""
-    world = World(sc, seed)
-    s0 = world.initial_states()
-    n, K = len(s0), sc.scenario.n_steps
-    order = list(range(n))
-    agents = [AgentCore(i, sc, s0[i], seed, order, 0, dict(enumerate(s0))) for i in range(n)]
-    est = np.zeros((K + 1, n, 2))
-    for k in range(K + 1):
-        for i, ag in enumerate(agents):
-            ag.start_tick(k, world.measure(i, k, ag.s) if k >= 1 else None)
-        sent = []
-        for i in order:
-            for b in sent:
-                agents[i].receive_bytes(b)
-            sent.append((agents[i].decide() if k < K else agents[i].report()).data)
-        for i in order:
-            for b in sent[i + 1 :]:
-                agents[i].receive_bytes(b)
-            agents[i].end_tick()
-            est[k, i] = agents[i].estimate()[0]
-    return est
-
-
 def test_perfect_links_reproduce_lockstep_exactly():
     r = simulate(SMALL, 4, netem=load_netem("perfect"))
-    np.testing.assert_array_equal(r.est, lockstep(SMALL, 4))
+    ref = Lockstep(SMALL, 4).run_to_end()  # packets handed over in order, via bytes
+    for name in ("states", "est", "cov", "plans", "outcomes", "particles", "weights", "rmse"):
+        np.testing.assert_array_equal(getattr(r, name), getattr(ref, name), err_msg=name)
     assert r.counters["missed_plans"] == [0, 0, 0, 0]
     assert r.counters["missed_measurements"] == [0, 0, 0, 0]
 

@@ -203,14 +203,25 @@ class AgentCore:
         if psi.tick == self.k:
             self._current[psi.sender] = psi
 
-    def decide(self) -> Outgoing:
+    def decide(self, action: int | None = None) -> Outgoing:
         """Fuse, plan from s_k (the method's planner) and return this tick's packet; the first
-        action is flown at end_tick. Phase PLANNING (a tick k < K)."""
+        action is flown at end_tick. Phase PLANNING (a tick k < K).
+
+        ``action`` (an index into U, eq. 2) is an external driver's choice, e.g. a learned
+        policy's: the planner does not run, the plan sent and flown is ``(action,)`` (peers
+        predict it continued straight, as a random agent's). ``None``: the method plans."""
         self._expect("decide()", Phase.PLANNING)
         t0 = time.perf_counter()
         self._fuse()
         self.fuse_time = [time.perf_counter() - t0, 0.0]
-        self.plan = self.propose()
+        if action is None:
+            self.plan = self.propose()
+        else:
+            if int(action) not in (0, 1, 2):
+                raise ValueError(f"action must be 0, 1 or 2 (straight, -w, +w), not {action!r}")
+            self.plan = (int(action),)
+            self.plan_value = float("nan")
+            self.decision_time = self.decision_cpu = 0.0
         self._action = self.plan[0]
         return self._send()
 
@@ -285,6 +296,10 @@ class AgentCore:
         known = {j for j in self.order if j == self.id or j in self._last or j in self._initial}
         pos = {j: self.state_of(j)[:2] for j in known}
         return coordination.tick_schedule(self.sc, self.order, pos)
+
+    def latest(self) -> dict[int, Psi]:
+        """Each peer's latest packet in hand (highest tick), by sender id: a copy."""
+        return dict(self._last)
 
     # -- estimates -----------------------------------------------------------------------------
     def estimate(self) -> tuple[np.ndarray, np.ndarray]:

@@ -28,8 +28,14 @@ LOG_2PIE = math.log(2 * math.pi * math.e)  # ln(2 pi e), per dimension of a Gaus
 
 
 def swarm_rmse(est: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """RMS over agents of the position error, for ``est : (..., n_agents, 2)``: ``(...)``."""
-    return np.sqrt(np.mean(np.sum((est - np.asarray(target)[:2]) ** 2, axis=-1), axis=-1))
+    """RMS over agents of the position error, for ``est : (..., n_agents, 2)``: ``(...)``,
+    over the agents with a finite estimate (NaN where none has one, e.g. agents lost)."""
+    err2 = np.sum((est - np.asarray(target)[:2]) ** 2, axis=-1)  # (..., n)
+    ok = np.isfinite(err2)
+    cnt = ok.sum(axis=-1)
+    out = np.full(err2.shape[:-1], np.nan)
+    np.sqrt(np.where(ok, err2, 0.0).sum(axis=-1) / np.maximum(cnt, 1), out=out, where=cnt > 0)
+    return out
 
 
 def gaussian_entropy(cov: np.ndarray) -> np.ndarray:
@@ -37,6 +43,15 @@ def gaussian_entropy(cov: np.ndarray) -> np.ndarray:
     det floored at 1e-300, so a collapsed belief gives a large negative value, not -inf)."""
     det = np.maximum(np.linalg.det(cov), 1e-300)
     return 0.5 * (2 * LOG_2PIE + np.log(det))
+
+
+def belief_entropy(cov: np.ndarray) -> np.ndarray:
+    """:func:`gaussian_entropy` of ``cov : (..., 2, 2)``, NaN where a covariance is not finite
+    (a value never recorded)."""
+    finite = np.isfinite(cov).all(axis=(-2, -1))
+    return np.where(
+        finite, gaussian_entropy(np.where(finite[..., None, None], cov, np.eye(2))), np.nan
+    )
 
 
 def fisher_information(model: SeekerModel, r: np.ndarray, poses: np.ndarray) -> np.ndarray:

@@ -20,10 +20,11 @@ import numpy as np
 from lmswarm.config import Scenario
 from lmswarm.estimation.metrics import (
     HEALTH,
+    belief_entropy,
     crb_sqrt,
     fisher_information,
-    gaussian_entropy,
     health_warnings,
+    swarm_rmse,
 )
 from lmswarm.planning import methods
 
@@ -261,11 +262,7 @@ class Recorder:
         if status not in STATUSES:
             raise ValueError(f"status must be one of {STATUSES}, not {status!r}")
         K, n, r = self.K, self.n, world.r
-        err2 = np.sum((self.est - r[:2]) ** 2, axis=-1)  # (K+1, n)
-        ok = np.isfinite(err2)
-        cnt = ok.sum(axis=-1)
-        rmse = np.full(K + 1, np.nan)
-        np.sqrt(np.where(ok, err2, 0.0).sum(axis=-1) / np.maximum(cnt, 1), out=rmse, where=cnt > 0)
+        rmse = swarm_rmse(self.est, r)  # (K+1,)
         # CRB of the measurements actually taken (ticks 1..K, the agents that measured)
         poses = self.states[1:, :, :3]
         took = np.isfinite(poses).all(axis=-1)
@@ -276,10 +273,7 @@ class Recorder:
             )
             F = F.reshape(K, n, 3, 3) * took[..., None, None]
             J[1:] = np.cumsum(F.sum(axis=1), axis=0)
-        finite = np.isfinite(self.cov).all(axis=(-2, -1))
-        ent = np.where(
-            finite, gaussian_entropy(np.where(finite[..., None, None], self.cov, np.eye(2))), np.nan
-        )
+        ent = belief_entropy(self.cov)
         ids = range(n)
         own = (self.outcomes[1:] >= 0).sum(axis=0)  # each agent's own measurements
         per: dict[str, Any] = {}
