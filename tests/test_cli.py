@@ -15,6 +15,7 @@ import pytest
 from agents.launcher import process_alive
 from lmswarm import config
 from lmswarm.cli import flags, main, make_parser
+from lmswarm.experiments.store import Store
 from lmswarm.sim.record import AGGREGATE_KEYS
 
 FAST = ["--particles", "60", "--steps", "4", "--quiet"]
@@ -159,7 +160,8 @@ def test_runs_of_other_code_are_refused_in_one_line(tmp_path, capsys):
     out = tmp_path / "mc"
     args = ["montecarlo", *FAST, "--agents", "2", "--runs", "1", "--jobs", "1", "--out", str(out)]
     assert main(args) == 0
-    (out / "runs" / "CODE").write_text("0123456789abcdef\n")  # as left by another lmswarm
+    with Store(out) as st:  # as left by another lmswarm
+        st.set_meta("code", "0123456789abcdef")
     capsys.readouterr()
     assert main(args) == 2
     err = capsys.readouterr().err.strip()

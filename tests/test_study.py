@@ -54,7 +54,8 @@ def full_rows(out: Path) -> list[dict]:
     with Store(out) as st:
         rows = st.rows()
     for r in rows:
-        r.pop("wall_s")  # the only value that depends on the machine
+        r.pop("wall_s")  # the values that depend on the machine: wall times
+        r.pop("decision_ms")
     return rows
 
 

@@ -38,6 +38,14 @@ def swarm_rmse(est: np.ndarray, target: np.ndarray) -> np.ndarray:
     return out
 
 
+def efficiency(rmse: float, crb_sqrt: float) -> float:
+    """RMSE / sqrt(CRB), the estimator's efficiency against the bound (NaN when the bound is
+    not finite and positive). A run's error and bound, or a Monte Carlo's RMS error over runs
+    and RMS bound: the one formula of every summary."""
+    rmse, crb_sqrt = float(rmse), float(crb_sqrt)
+    return rmse / crb_sqrt if math.isfinite(crb_sqrt) and crb_sqrt > 0 else float("nan")
+
+
 def gaussian_entropy(cov: np.ndarray) -> np.ndarray:
     """0.5 ln((2 pi e)^2 det Sigma) for ``cov : (..., 2, 2)`` (the position entropy of Table 2;
     det floored at 1e-300, so a collapsed belief gives a large negative value, not -inf)."""

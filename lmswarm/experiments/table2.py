@@ -2,22 +2,26 @@
 Figures 2 and 3). The methods, their order, row labels and the paper's rows are the registry's
 (:mod:`lmswarm.planning.methods`).
 
-Each method's runs go to ``OUT/<method>/`` through
-:func:`lmswarm.experiments.montecarlo.run_montecarlo`, so the whole comparison is resumable run by
+Table 2 is a study over ``method``: one cell per method in the run store ``OUT/study.sqlite``
+(:func:`lmswarm.experiments.study.run.run_cells`), so the whole comparison is resumable run by
 run, and run r of every method uses the same seed streams (the same initial yaws and, where the
-routes coincide, the same seeker noise).
+routes coincide, the same seeker noise). Each method's Monte Carlo outputs (runs.csv,
+curves.npz, summary.json, fig3.png, the runs' arrays in ``runs/``) go to ``OUT/<method>/``
+(:func:`lmswarm.experiments.montecarlo.write_outputs`).
 """
 
 from __future__ import annotations
 
 import csv
+import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from lmswarm.config import Scenario
-from lmswarm.experiments.montecarlo import run_montecarlo
+from lmswarm.experiments.montecarlo import cell_rows, montecarlo_cell, write_outputs
+from lmswarm.experiments.study.run import run_cells
 from lmswarm.planning import methods
 
 
@@ -32,13 +36,29 @@ def run_table2(
 ) -> dict[str, dict[str, Any]]:
     """Run (or resume) each method of ``names`` (default: every registered one); returns each
     method's Monte Carlo summary."""
+    t0 = time.monotonic()
     out.mkdir(parents=True, exist_ok=True)
+    names = methods.names() if names is None else names
+    cells = [montecarlo_cell(scenario.replace(planner={"method": m}), cell=m) for m in names]
+    if not quiet:
+        print("-- " + ", ".join(methods.labels(list(names)).values()), flush=True)
+    done = run_cells(
+        out,
+        cells,
+        seed,
+        runs,
+        jobs,
+        replace=True,
+        keep=lambda c, r: f"{c.id}/runs/run_{r:04d}.npz",
+        progress=not quiet,
+        label="runs",
+    )
+    wall = time.monotonic() - t0
     summaries = {}
-    for m in methods.names() if names is None else names:
-        if not quiet:
-            print(f"-- {methods.get(m).label}", flush=True)
-        sc = scenario.replace(planner={"method": m})
-        summaries[m] = run_montecarlo(sc, runs, seed, jobs, out / m, quiet=quiet)
+    for c in cells:
+        rows = cell_rows(out, c.id, seed, runs)
+        resumed = done.resumed_by_cell[c.id]
+        summaries[c.id] = write_outputs(c.scenario, rows, out / c.id, seed, wall, resumed)
     write_table(summaries, out / "table2.csv")
     _figures(scenario.dynamics.area, summaries, out)
     return summaries

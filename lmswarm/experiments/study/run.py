@@ -1,4 +1,5 @@
-"""Running a study: every missing (cell, replicate) simulated into the study's store."""
+"""Running cells into the run store: every missing (cell, replicate) simulated and stored
+(studies, Monte Carlo and Table 2 all run through :func:`run_cells`)."""
 
 from __future__ import annotations
 
@@ -6,58 +7,131 @@ import json
 import subprocess
 import sys
 import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from lmswarm.experiments.store import Store, encode_curves
+from lmswarm.experiments.store import Store, run_row
 from lmswarm.experiments.study.spec import Cell, Study
 from lmswarm.experiments.tasks import Progress, run_tasks
 
 
 def run_replicate(
-    cell: Cell, seed: int, replicate: int, plan_information: bool = False
+    cell: Cell,
+    seed: int,
+    replicate: int,
+    plan_information: bool = False,
+    keep: str = "",
+    root: str = ".",
 ) -> dict[str, Any]:
-    """Simulate one replicate of ``cell`` and return its store row (see
-    :mod:`lmswarm.experiments.store`).
-
-    ``bytes_per_agent_step`` is the payload bytes the agents offer to their radios (one count
-    per broadcast, before loss, without ``overhead_bytes``) divided by agents x (K+1) ticks
-    (every agent sends one packet in each of the K+1 ticks). With ``plan_information``
-    (``study.plan_information``) the row has the information the swarm's plans added, summed
-    over the ticks (nats; each tick's plans together on agent 0's belief, on its own stream:
-    :func:`lmswarm.planning.coordination.swarm_information`), else NULL.
-    """
+    """Simulate one replicate of ``cell`` and return its store row
+    (:func:`lmswarm.experiments.store.run_row`). ``keep`` (a path relative to the store's
+    folder ``root``; empty: not kept) is where to save the run's arrays (``RunResult.save``);
+    the row names it. With ``plan_information`` the row has the plans' information."""
     from lmswarm.sim.simulator import simulate
 
     res = simulate(cell.scenario, seed, replicate, netem=cell.netem, score_plans=plan_information)
-    n = res.entropy.shape[1]
-    ticks = res.entropy.shape[0]
-    ent = res.entropy.mean(axis=1)
-    rm, cr = float(res.rmse[-1]), float(res.crb[-1])
-    c = res.counters
-    return {
-        "cell": cell.id,
-        "replicate": int(replicate),
-        "seed": int(seed),
-        "factors_json": json.dumps(cell.factors, sort_keys=True),
-        "rmse": rm,
-        "entropy": float(ent[-1]),
-        "crb_sqrt": cr,
-        "efficiency": rm / cr if np.isfinite(cr) and cr > 0 else None,
-        "bytes_per_agent_step": res.counters["bytes_sent"] / (n * ticks),
-        "missed_plans": float(np.mean(c["missed_plans"])),
-        "missed_measurements": float(np.mean(c["missed_measurements"])),
-        "links_json": json.dumps(c["links"], sort_keys=True),
-        "plan_information": float(np.sum(c["plan_information"])) if plan_information else None,
-        "wall_s": float(res.wall_s),
-        "curves": encode_curves(res.rmse, ent, res.crb),
-    }
+    if keep:
+        path = Path(root) / keep
+        path.parent.mkdir(parents=True, exist_ok=True)
+        res.save(path)
+    return run_row(res, cell.id, cell.factors, plan_information, keep or None)
 
 
-def _worker(args: tuple[Cell, int, int, bool]) -> dict[str, Any]:
+def _worker(args: tuple[Cell, int, int, bool, str, str]) -> dict[str, Any]:
     return run_replicate(*args)
+
+
+@dataclass(frozen=True)
+class Done:
+    """What :func:`run_cells` did: replicates ``run`` now, ``resumed`` (found done), and
+    ``other`` rows it did not reuse (another configuration or seed: replaced)."""
+
+    run: int
+    resumed: int
+    other: int
+    resumed_by_cell: dict[str, int] = field(default_factory=dict)
+
+
+def run_cells(
+    out: str | Path,
+    cells: Sequence[Cell],
+    seed: int,
+    replicates: int,
+    jobs: int = 1,
+    *,
+    replace: bool = False,
+    keep: Callable[[Cell, int], str] | None = None,
+    plan_information: bool = False,
+    progress: bool = True,
+    label: str = "replicates",
+    meta: Mapping[str, str] | None = None,
+    on_progress: Callable[[int, int], None] | None = None,
+    dask: str | None = None,
+    dask_timeout: float | None = None,
+) -> Done:
+    """Run every missing replicate 0..replicates-1 of every cell into the store in ``out``
+    (:class:`lmswarm.experiments.store.Store`), in ``jobs`` local processes or on the Dask
+    cluster whose scheduler is at ``dask`` (same rows either way); ``dask_timeout`` seconds to
+    reach it (default ``cluster.CONNECT_TIMEOUT_S``).
+
+    The store is claimed for this code first (rows of other lmswarm code are refused, one
+    line). Replicate r of every cell runs as ``simulate(cell.scenario, seed, r,
+    netem=cell.netem)`` (common random numbers across cells); a stored row is reused only for
+    the same cell digest and seed. A cell whose id is stored with another digest is refused,
+    or with ``replace`` (a Monte Carlo rerun with another scenario) forgotten and rerun.
+    ``keep(cell, r)`` names the file, relative to ``out``, where replicate r's arrays are
+    saved (``RunResult.save``); a row whose file is gone is redone. ``meta`` is stored (a
+    report's keys), with :func:`provenance` appended to the ``sessions`` list;
+    ``on_progress(done, total)`` is called after each replicate stored. Each finished
+    replicate is committed by this (the parent) process as it comes back, so an interrupted
+    run resumes where it stopped and ends with the rows an uninterrupted run writes.
+    """
+    out = Path(out)
+    with Store(out) as store:
+        store.claim()
+        forgotten = store.register_cells(((c.id, c.digest, c.factors) for c in cells), replace)
+        for k, v in (meta or {}).items():
+            store.set_meta(k, v)
+        sessions = [*json.loads(store.meta().get("sessions", "[]")), provenance()]
+        store.set_meta("sessions", json.dumps(sessions))
+        done = store.done_all(seed)
+        if keep is not None:  # a row whose arrays are gone is redone
+            kept = {(r["cell"], r["replicate"]): r["result"] for r in store.rows()}
+            done = {d for d in done if kept.get(d) and (out / kept[d]).exists()}
+        ids = {c.id for c in cells}
+        other = forgotten + sum(
+            1 for r in store.rows() if r["cell"] in ids and (r["cell"], r["replicate"]) not in done
+        )
+        tasks = [
+            (c, seed, r, plan_information, keep(c, r) if keep is not None else "", str(out))
+            for r in range(replicates)
+            for c in cells
+            if (c.id, r) not in done
+        ]
+        total = len(cells) * replicates
+        if other and progress:
+            print(
+                f"{other} runs in {out} were made with another configuration or seed: not reused",
+                file=sys.stderr,
+            )
+        if progress and total > len(tasks) > 0:
+            print(f"resuming: {total - len(tasks)} of {total} {label} done", file=sys.stderr)
+        bar = Progress(total, total - len(tasks), label=label, quiet=not progress)
+
+        def done_one(row: dict[str, Any]) -> None:
+            store.add(row)  # one committed transaction per replicate
+            bar.update()
+            if on_progress is not None:
+                on_progress(bar.done, total)
+
+        t0 = time.monotonic()
+        run_tasks(_worker, tasks, jobs, done_one, dask=dask, dask_timeout=dask_timeout)
+        sessions[-1].update(replicates_run=len(tasks), elapsed_s=round(time.monotonic() - t0, 1))
+        store.set_meta("sessions", json.dumps(sessions))
+    todo = {c.id: sum(1 for t in tasks if t[0].id == c.id) for c in cells}
+    return Done(len(tasks), total - len(tasks), other, {c: replicates - n for c, n in todo.items()})
 
 
 def run_study(
@@ -68,49 +142,32 @@ def run_study(
     dask: str | None = None,
     dask_timeout: float | None = None,
 ) -> int:
-    """Run every missing (cell, replicate) of ``study`` into ``out/study.sqlite``, in ``jobs``
-    local processes or on the Dask cluster whose scheduler is at ``dask`` (same rows either way);
-    ``dask_timeout`` seconds to reach it (default ``cluster.CONNECT_TIMEOUT_S``).
-
-    Each finished replicate is committed by this (the parent) process as it comes back, so an
-    interrupted run resumes where it stopped and ends with the rows an uninterrupted run
-    writes. The store's meta records what the report needs (factors, radius, baseline) and,
-    per call, :func:`provenance`. Returns the number of replicates run by this call.
-    """
-    out = Path(out)
-    cells = study.cells()
-    with Store(out) as store:
-        store.register_cells((c.id, c.digest, c.factors) for c in cells)
-        store.set_meta("name", study.name)
-        store.set_meta("seed", str(study.seed))
-        store.set_meta("replicates", str(study.replicates))
-        store.set_meta("factors", json.dumps(study.factors()))
-        store.set_meta("radius", repr(study.radius))
-        store.set_meta("baseline", study.baseline_id() or "")
-        store.set_meta("baseline_factors", json.dumps(dict(study.baseline)))
-        sessions = [*json.loads(store.meta().get("sessions", "[]")), provenance()]
-        store.set_meta("sessions", json.dumps(sessions))
-        done = store.done_all()
-        tasks = [
-            (c, study.seed, r, study.plan_information)
-            for r in range(study.replicates)
-            for c in cells
-            if (c.id, r) not in done
-        ]
-        total = len(cells) * study.replicates
-        if progress and total > len(tasks) > 0:
-            print(f"resuming: {total - len(tasks)} of {total} replicates done", file=sys.stderr)
-        bar = Progress(total, total - len(tasks), label="replicates", quiet=not progress)
-
-        def done_one(row: dict[str, Any]) -> None:
-            store.add(row)  # one committed transaction per replicate
-            bar.update()
-
-        t0 = time.monotonic()
-        run_tasks(_worker, tasks, jobs, done_one, dask=dask, dask_timeout=dask_timeout)
-        sessions[-1].update(replicates_run=len(tasks), elapsed_s=round(time.monotonic() - t0, 1))
-        store.set_meta("sessions", json.dumps(sessions))
-    return len(tasks)
+    """Run every missing (cell, replicate) of ``study`` into ``out/study.sqlite``
+    (:func:`run_cells`), in ``jobs`` local processes or on the Dask cluster at ``dask``.
+    The store's meta records what the report needs (factors, radius, baseline) and, per
+    call, :func:`provenance`. Returns the number of replicates run by this call."""
+    meta = {
+        "name": study.name,
+        "seed": str(study.seed),
+        "replicates": str(study.replicates),
+        "factors": json.dumps(study.factors()),
+        "radius": repr(study.radius),
+        "baseline": study.baseline_id() or "",
+        "baseline_factors": json.dumps(dict(study.baseline)),
+    }
+    done = run_cells(
+        out,
+        study.cells(),
+        study.seed,
+        study.replicates,
+        jobs,
+        plan_information=study.plan_information,
+        progress=progress,
+        meta=meta,
+        dask=dask,
+        dask_timeout=dask_timeout,
+    )
+    return done.run
 
 
 def code_version() -> str:
