@@ -59,6 +59,7 @@ _RUNS = (
     ("result", "TEXT"),  # the run's arrays (RunResult.save), relative to the store; or NULL
 )
 COLUMNS = tuple(name for name, _ in _RUNS)
+_NO_ARGS: tuple[Any, ...] = ()  # the parameters of a query without any
 #: the REAL columns (non-finite values are stored as NULL)
 _REAL = frozenset(name for name, kind in _RUNS if kind == "REAL")
 
@@ -298,7 +299,7 @@ class Store:
 
     def done_all(self, seed: int | None = None) -> set[tuple[str, int]]:
         """Every stored (cell, replicate) (run with ``seed``, if given)."""
-        q, args = "SELECT cell, replicate FROM runs", ()
+        q, args = "SELECT cell, replicate FROM runs", _NO_ARGS
         if seed is not None:
             q, args = q + " WHERE seed = ?", (int(seed),)
         return {(c, int(r)) for c, r in self.con.execute(q, args)}
@@ -319,7 +320,7 @@ class Store:
 
     def rows(self, cell: str | None = None) -> list[dict[str, Any]]:
         """Every stored row (of ``cell``, if given) as a dict, ordered by (cell, replicate)."""
-        q, args = f"SELECT {', '.join(COLUMNS)} FROM runs", ()
+        q, args = f"SELECT {', '.join(COLUMNS)} FROM runs", _NO_ARGS
         if cell is not None:
             q, args = q + " WHERE cell = ?", (cell,)
         cur = self.con.execute(q + " ORDER BY cell, replicate", args)
