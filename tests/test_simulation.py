@@ -58,7 +58,7 @@ def test_inspection_changes_nothing_and_matches_the_record():
     link = load_netem("lossy-30")
     ref = simulate(sc, 5, netem=link, score_plans=True)
     sim = Simulation(sc, 5, netem=link, score_plans=True)
-    assert sim.last is None and sim.last_measurement(0) is None
+    assert sim.last is None and sim.last_measurement(0) is None and (sim.plans() == -1).all()
     for tick in sim:
         k = tick.k
         np.testing.assert_array_equal(sim.rmse, ref.rmse[: k + 1])

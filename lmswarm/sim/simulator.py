@@ -259,7 +259,10 @@ class Simulation:
         return {j: PeerPacket(p, self.k - p.tick) for j, p in self.agents[i].latest().items()}
 
     def plans(self) -> np.ndarray:
-        """The plans of the last decision tick, ``(n, T)`` int, -1 padded (as recorded)."""
+        """The plans of the last decision tick, ``(n, T)`` int, -1 padded (as recorded; all
+        -1 before the first tick)."""
+        if self.k == 0:
+            return np.full_like(self.record.plans[0], -1)
         return self.record.plans[min(self.k, self.K) - 1].copy()
 
     @property
