@@ -4,6 +4,8 @@ The public surface, for ``import lmswarm as lm``::
 
     sc = lm.load_scenario("scenarios/paper.toml")   # or lm.Scenario() for the paper's defaults
     res = lm.simulate(sc, seed=0)                   # one run: a RunResult
+    sim = lm.Simulation(sc, seed=0)                 # the same run, tick by tick
+    for tick in sim: ...                            # inspect sim.belief(i), sim.plans()
     summary = lm.run_montecarlo(sc, runs=20, seed=0, jobs=2, out=Path("results/mc"))
 
 Names are imported when first used (PEP 562), so ``import lmswarm`` and the command line stay
@@ -27,6 +29,7 @@ _PUBLIC: dict[str, str] = {
     "ConfigError": "lmswarm.config",
     # one run
     "simulate": "lmswarm.sim.simulator",
+    "Simulation": "lmswarm.sim.simulator",
     "RunResult": "lmswarm.sim.record",
     # many runs
     "run_montecarlo": "lmswarm.experiments.montecarlo",
@@ -51,6 +54,7 @@ __all__ = [
     "NetemConfig",
     "RunResult",
     "Scenario",
+    "Simulation",
     "Study",
     "__version__",
     "load_netem",
@@ -73,7 +77,7 @@ if TYPE_CHECKING:
     from lmswarm.planning.methods import names as method_names
     from lmswarm.planning.methods import register as register_method
     from lmswarm.sim.record import RunResult
-    from lmswarm.sim.simulator import simulate
+    from lmswarm.sim.simulator import Simulation, simulate
     from netem import NetemConfig, load_netem
 
 

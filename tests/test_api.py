@@ -40,3 +40,13 @@ def test_the_public_simulate_is_the_simulator():
     assert isinstance(a, lm.RunResult)
     assert np.array_equal(a.states, b.states)
     assert np.array_equal(a.est, b.est)
+
+
+def test_the_public_simulation_steps_to_simulate():
+    sc = lm.Scenario().replace(scenario={"n_steps": 3}, filter={"particles": 50})
+    sim = lm.Simulation(sc, 0)
+    ticks = [t.k for t in sim]
+    assert ticks == sorted(ticks) and len(ticks) >= 3
+    res, ref = sim.result(), lm.simulate(sc, 0)
+    assert np.array_equal(res.states, ref.states)
+    assert np.array_equal(res.est, ref.est)
