@@ -1,5 +1,5 @@
 """The terminal continuation (``planner.tail``) against the paper's planner, from finished
-``lmswarm montecarlo`` folders of the same seed (nothing is re-run; docs/estimation.md, 7).
+``lmswarm montecarlo`` folders of the same seed (nothing is re-run; docs/notes/estimation.md, 7).
 
     python benchmarks/bench_tail.py BASE DIR [DIR ...]
 

@@ -167,7 +167,8 @@ def test_report_states_command_code_version_and_seeds(out):
         check=True,
     ).stdout.strip()
     assert head and f"code version `{head}" in text
-    assert f"- report: `lmswarm study report {out}`" in text
+    assert f"- report: `lmswarm study report {out.name}`" in text  # no machine path
+    assert str(out.parent) not in text
     assert "- run: `" in text  # the run's own command line, recorded when it ran
     assert "24 replicates in " in text
     assert "study seed 5" in text and "SeedSequence(5, spawn_key=(r, ...))" in text
@@ -188,3 +189,16 @@ def test_report_of_a_study_with_a_one_level_factor(tmp_path):
     report_rows(out)
     for name in ("loss.png", "window.png", "curves-loss.png", "curves-window.png", "report.md"):
         assert (out / name).stat().st_size > 0, name
+
+
+def test_recorded_commands_name_no_machine_path():
+    """An absolute path in a recorded command line becomes relative to the checkout, or its
+    last name outside it; relative paths and flags are kept."""
+    from lmswarm.experiments.study.run import portable
+
+    root = Path("/src/lmswarm")
+    assert portable("/data/runs/study-loss", root) == "study-loss"
+    assert portable("--out=/data/runs/x", root) == "--out=x"
+    assert portable("/src/lmswarm/studies/loss.toml", root) == "studies/loss.toml"
+    assert portable("studies/loss.toml", root) == "studies/loss.toml"
+    assert portable("--jobs", root) == "--jobs"

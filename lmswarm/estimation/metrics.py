@@ -11,7 +11,7 @@
   the Fisher information does not see: sqrt(CRB) is then no bound (estimators routinely beat
   it by a factor 2-3) and RMSE / sqrt(CRB) is not comparable across scenarios. The figure
   that is a bound under both readings is the exact posterior's spread on the run's data
-  (:mod:`lmswarm.estimation.reference`, docs/estimation.md);
+  (:mod:`lmswarm.estimation.reference`, docs/notes/estimation.md);
 * filter health counters and warnings (:data:`HEALTH`), and the coverage of credible
   regions (Gaussian ellipse, particles' highest-posterior-density region).
 """

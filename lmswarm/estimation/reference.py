@@ -17,7 +17,7 @@ Given the data, the posterior mean m minimizes the posterior expected squared er
     E[|r - r_hat|^2 | data] = tr(Sigma) + |r_hat - m|^2 >= tr(Sigma),
 
 a bound that needs no regularity (it holds under ``beyond_range = "silent"``); the excess
-|r_hat - m| is what an estimator loses against the optimum on that run (docs/estimation.md).
+|r_hat - m| is what an estimator loses against the optimum on that run (docs/notes/estimation.md).
 """
 
 from __future__ import annotations

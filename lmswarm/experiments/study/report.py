@@ -26,7 +26,7 @@ from lmswarm.experiments.study.results import (
     replicate_table,
     summary,
 )
-from lmswarm.experiments.study.run import provenance
+from lmswarm.experiments.study.run import portable, provenance
 from lmswarm.experiments.study.spec import REFERENCE_DOC
 
 #: the metrics compared to the references, in the findings and the paired tables
@@ -125,6 +125,12 @@ def markdown(res: Results, rows: list[dict[str, Any]], made_by: dict[str, Any]) 
     return "\n".join(lines) + "\n"
 
 
+def _portable(command: str) -> str:
+    """A recorded command line without machine paths (stores written before
+    :func:`~lmswarm.experiments.study.run.portable` recorded them as typed)."""
+    return " ".join(portable(w) for w in command.split(" "))
+
+
 def _provenance(res: Results, made_by: dict[str, Any]) -> list[str]:
     meta = res.meta
     seed = meta.get("seed", "?")
@@ -137,7 +143,7 @@ def _provenance(res: Results, made_by: dict[str, Any]) -> list[str]:
             else ""
         )
         lines.append(
-            f"- run: `{s['command']}` at code version `{s['code_version']}`, "
+            f"- run: `{_portable(s['command'])}` at code version `{s['code_version']}`, "
             f"started {s['started_utc']}{done}"
         )
     lines += [

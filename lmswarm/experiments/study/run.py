@@ -129,12 +129,27 @@ def code_version() -> str:
     return head + ("-dirty" if dirty else "")
 
 
+def portable(arg: str, root: Path | None = None) -> str:
+    """A command-line argument without the paths of the machine that ran it: an absolute path
+    (alone or as ``--flag=PATH``) becomes relative to the checkout ``root`` when it lies
+    inside, else its last name (``/data/runs/study-loss`` -> ``study-loss``); anything else
+    is kept."""
+    root = Path(__file__).resolve().parents[3] if root is None else root
+    flag, eq, value = arg.partition("=") if arg.startswith("--") else ("", "", arg)
+    if not value.startswith("/"):
+        return arg
+    path = Path(value)
+    short = path.relative_to(root).as_posix() if path.is_relative_to(root) else path.name
+    return f"{flag}{eq}{short or value}"
+
+
 def provenance() -> dict[str, Any]:
-    """Who ran this: the command line, the code version and the UTC start time."""
+    """Who ran this: the command line (its paths made :func:`portable`), the code version
+    and the UTC start time."""
     prog = Path(sys.argv[0]).name if sys.argv and sys.argv[0] else ""
     argv = ["lmswarm" if prog == "__main__.py" else prog, *sys.argv[1:]]  # python -m lmswarm.cli
     return {
-        "command": " ".join(argv),
+        "command": " ".join(portable(a) for a in argv),
         "code_version": code_version(),
         "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
