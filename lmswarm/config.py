@@ -1,6 +1,6 @@
 """Scenario configuration: frozen dataclasses with validation, and the TOML form.
 
-Paper values (section 5.1, read as `READING.md` says) are the defaults, so
+Paper values (section 5.1, read as `docs/model.md` says) are the defaults, so
 ``Scenario()`` *is* the paper scenario. A TOML scenario file has one table per
 section (``[scenario]``, ``[dynamics]``, ``[seeker]``, ``[quantizer]``,
 ``[prior]``, ``[filter]``, ``[planner]``); unknown keys and out-of-range values
@@ -26,7 +26,7 @@ from netem.validation import ConfigError, check, read_toml
 
 @dataclass(frozen=True, slots=True)
 class DynamicsConfig:
-    """Agent kinematics and fuel (eq. 2, fuel as `READING.md` reads it)."""
+    """Agent kinematics and fuel (eq. 2, fuel as `docs/model.md` reads it)."""
 
     v: float = 30.0  # speed, units per step
     dt: float = 1.0
@@ -63,7 +63,7 @@ class DynamicsConfig:
 class SeekerConfig:
     """Passive seeker (eqs. 4-8)."""
 
-    mu: float = 66.8  # eq. 4 gain (sign fixed, READING.md)
+    mu: float = 66.8  # eq. 4 gain (sign fixed, docs/model.md)
     range_max: float = 600.0  # eq. 5 sensitivity
     sigma_rss: float = 3.0  # tau ~ N(0, sigma_rss^2)
     xi: float = 0.3  # eq. 7 weight of the Student-t component

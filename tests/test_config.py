@@ -1,6 +1,6 @@
 """Tests of the scenario configuration: paper defaults, the TOML form and its validation.
 
-``Scenario()`` is the paper scenario (section 5.1 as `READING.md` reads it). A user's mistake in
+``Scenario()`` is the paper scenario (section 5.1 as `docs/model.md` reads it). A user's mistake in
 a scenario file must surface as one :class:`ConfigError` naming the offending key, never as an
 unrelated exception.
 """

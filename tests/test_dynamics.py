@@ -1,6 +1,6 @@
 """Tests of the agent kinematics (eq. 2), fuel, area bounds and plan feasibility.
 
-As `READING.md` (Dynamics) reads eq. 2: phi' = phi + u dt, the position moves by v dt along the
+As `docs/model.md` (Dynamics) reads eq. 2: phi' = phi + u dt, the position moves by v dt along the
 new heading, and fuel drops by c dt + |d| dt |u| / w. A plan is safe when its positions stay
 inside the area, fuel never goes negative and a constant-turn circle from its last state fits.
 """

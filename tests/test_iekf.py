@@ -100,7 +100,7 @@ def test_prior_moments():
     la = np.log([SC.prior.alpha_min, SC.prior.alpha_max])
     assert f.u[2] == pytest.approx(la.mean())
     assert f.P[2, 2] == pytest.approx((la[1] - la[0]) ** 2 / 12)
-    assert f.entropy() == pytest.approx(15.5548, abs=1e-3)  # READING.md: uniform prior
+    assert f.entropy() == pytest.approx(15.5548, abs=1e-3)  # docs/model.md: uniform prior
     with pytest.raises(ConfigError):
         IEKFConfig(info_block="diag")
 

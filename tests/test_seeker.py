@@ -1,6 +1,6 @@
 """Tests of the seeker model (eqs. 4-8) and its K-bit quantized likelihood (eqs. 20-21).
 
-The closed forms follow `READING.md` (sections Seeker and Quantization): rss ~ N(m, sigma^2)
+The closed forms follow `docs/model.md` (sections Seeker and Quantization): rss ~ N(m, sigma^2)
 with m = mu log10(1 + max(range_max - dist, 0) / alpha), bearing noise w ~ xi t_5 +
 (1 - xi) N(0, pi^2/12) wrapped to the circle, detection iff in range, rss >= 0 and the noisy
 relative bearing lies within the field of view.

@@ -186,7 +186,7 @@ class ParticleFilter:
     def entropy(self) -> float:
         """Entropy of a Gaussian fitted to the weighted positions, in nats.
 
-        H = 0.5 ln((2 pi e)^2 det Sigma_xy) (`READING.md`, entropy in Table 2).
+        H = 0.5 ln((2 pi e)^2 det Sigma_xy) (`docs/model.md`, "Metrics": entropy in Table 2).
         """
         return float(gaussian_entropy(self.cov()))
 

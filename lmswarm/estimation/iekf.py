@@ -3,7 +3,7 @@
 The paper replaces its particle filter by "the iteration extended Kalman filtering in [10]":
 a first-order linearization of the seeker model (eqs. 4-6) with the non-Gaussian bearing noise
 of eq. 7 replaced by a wider Gaussian, w ~ N(0, pi^2/4), in the filter and in the planner
-(`READING.md`, "Baselines"); the simulated noise stays the mixture. This module is that filter,
+(`docs/model.md`, "Baselines"); the simulated noise stays the mixture. This module is that filter,
 a drop-in for :class:`lmswarm.estimation.filter.ParticleFilter` (same constructor arguments; the
 :class:`lmswarm.planning.methods.Belief` protocol), and its planning objective
 :func:`iekf_information`.

@@ -85,7 +85,7 @@ def feasible(states: np.ndarray, cfg: DynamicsConfig) -> np.ndarray:
     """Safe plans among rolled-out ``states : (C, T, 4)``: ``(C,)`` bool.
 
     Safe = every planned position inside the area, fuel never negative, and a turn circle
-    from the last state fits inside (`READING.md`, Dynamics).
+    from the last state fits inside (`docs/model.md`, "Dynamics").
     """
     ok = inside(states, cfg).all(axis=1) & (states[..., 3] >= 0).all(axis=1)
     return ok & turn_circle_fits(states[:, -1], cfg)

@@ -8,7 +8,8 @@ Chromosome
     An individual is ``A : (n_agents, K)`` action indices (0 straight, 1 turn -w, 2 turn +w,
     `lmswarm.model.dynamics`), K = the mission's number of steps; agent i's route is the states
     ``s_1..s_K`` that `lmswarm.model.dynamics.step` reaches from its start ``s0[i]``. Each state
-    after a move is a measurement pose (the seeker measures after the move, `READING.md`).
+    after a move is a measurement pose (the seeker measures after the move, `docs/model.md`,
+    "Seeker").
 
 Fitness (to maximize, units^2)
     ``F(A) = C(A) - end_weight * sum_i |p_K^i - g| - penalty * N_out(A)``, where

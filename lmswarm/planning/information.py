@@ -1,7 +1,7 @@
 """Mutual information between planned quantized measurements and the emitter (eqs. 9, 12, 15).
 
 The planning objective of agent i is the information its plan adds given the plans of the
-agents before it (chain rule as `READING.md` corrects eq. 12):
+agents before it (chain rule as `docs/model.md`, "Information", corrects eq. 12):
 
     I(R; Z^i | Z^1..Z^{i-1}) = I(R; Z^1..Z^i) - I(R; Z^1..Z^{i-1}),
 
