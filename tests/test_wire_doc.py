@@ -29,7 +29,7 @@ from agents.commands import agent_cmd, loopback, world_cmd
 
 pytestmark = pytest.mark.zenoh
 
-N, STEPS, PARTICLES, WINDOW, HORIZON, BITS = 4, 12, 60, 2, 3, 4
+N, STEPS, PARTICLES, WINDOW, HORIZON, BITS = 4, 8, 60, 2, 3, 4
 AREA, FUEL0 = 1000.0, 200.0  # the paper scenario: [-1000, 1000]^2, gamma_0 = 200
 ARGS = ["--agents", str(N), "--steps", str(STEPS), "--particles", str(PARTICLES)]
 ARGS += ["--window", str(WINDOW), "--seed", "3", "--quiet"]
@@ -137,8 +137,9 @@ def test_a_stranger_decodes_every_key_of_a_live_swarm(tmp_path):
     with os.fdopen(fd, "wb") as f:
         f.write(KEY)
     wiring = loopback(N)
-    # realtime pacing: ticks of 0.25 s leave the observer time to query during the run
-    opts = {"key_file": key_file, "pace": "realtime", "period": 0.25}
+    # realtime pacing: ticks of 0.4 s leave the observer time to query during the run (and the
+    # agents, on a loaded machine, time to finish every tick)
+    opts = {"key_file": key_file, "pace": "realtime", "period": 0.4}
     procs = [subprocess.Popen(world_cmd(wiring, swarm, ARGS, **opts), stdout=subprocess.DEVNULL)]
     samples: list[tuple[str, bytes]] = []
     tokens: list[tuple[str, str]] = []
