@@ -79,11 +79,13 @@ def _print_run(s: dict) -> None:
 
 
 def cmd_simulate(a: argparse.Namespace) -> int:
+    from lmswarm.cli.recordings import SimulateOutputs
     from lmswarm.experiments.tasks import Progress
     from lmswarm.planning import methods
     from lmswarm.sim.simulator import simulate
 
     sc = build_scenario(a)
+    extra = SimulateOutputs(a)  # --mcap, --animate: checked before the run
     p = sc.planner
     label = p.method + (f"/{p.coordination}" if methods.get(p.method).coordinated else "")
     n = sc.scenario.agents
@@ -93,9 +95,11 @@ def cmd_simulate(a: argparse.Namespace) -> int:
         f"seed {a.seed}"
     )
     bar = Progress(sc.scenario.n_steps + 1, label="ticks", quiet=a.quiet)
-    res = simulate(sc, a.seed, progress=lambda k, K: bar.update())
+    res = simulate(sc, a.seed, progress=lambda k, K: bar.update(), observe=extra.observe)
     s = res.summary()
     _print_run(s)
+    for w in extra.write(res):
+        print("wrote " + w)
     if a.out:
         print("wrote " + ", ".join(_write_run(res, sc, Path(a.out), a.plot)))
     elif a.plot:
@@ -530,6 +534,8 @@ def cmd_study_report(a: argparse.Namespace) -> int:
 
 
 def make_parser() -> argparse.ArgumentParser:
+    from lmswarm.cli import recordings
+
     ap = argparse.ArgumentParser(
         prog="lmswarm",
         description="Cooperative emitter localization by a patrolling swarm: simulator and "
@@ -539,7 +545,15 @@ def make_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("simulate", help="one seeded run of a scenario")
     _scenario_args(p)
     p.add_argument("--plot", action="store_true", help="write fig2.png (routes, particles)")
+    recordings.add_simulate_args(p)
     p.set_defaults(func=cmd_simulate)
+    p = sub.add_parser("export", help="a saved run or study in open formats (MCAP, Parquet)")
+    esub = p.add_subparsers(dest="export_command", required=True, metavar="FORMAT")
+    q = esub.add_parser("mcap", help="a run folder's result.npz as an MCAP recording")
+    q.add_argument("dir", help="the run's folder (simulate --out, swarm --out)")
+    add_scenario_flags(q)  # the run's scenario: its digest must match result.npz's
+    q.add_argument("--out", metavar="FILE", help="the recording (default DIR/run.mcap)")
+    q.set_defaults(func=recordings.cmd_export_mcap)
     p = sub.add_parser("montecarlo", help="many seeded runs, resumable; Table 2 row")
     _scenario_args(p)
     p.add_argument("--runs", type=int, default=100, help="number of runs (default 100)")

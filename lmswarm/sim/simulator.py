@@ -33,6 +33,7 @@ def simulate(
     progress: Callable[[int, int], None] | None = None,
     netem: NetemConfig | None = None,
     score_plans: bool = False,
+    observe: Callable[[int, list[AgentCore]], None] | None = None,
 ) -> RunResult:
     """Run one seeded mission; same (scenario, seed, run) gives identical results.
 
@@ -52,7 +53,8 @@ def simulate(
     from the tick start) and ``rounds`` (K,); with ``score_plans``, ``plan_information``
     (K,): the information of all the tick's plans together, I(R; Z^1..Z^n) in nats, on agent
     0's belief at the end of the tick (:func:`lmswarm.planning.coordination.swarm_information`, its
-    own random stream), one yardstick for every coordination mode.
+    own random stream), one yardstick for every coordination mode. ``observe(k, agents)`` is
+    called at the end of every tick (read-only: e.g. a recording of every tick's clouds).
     """
     t_start = time.perf_counter()
     sc = scenario
@@ -72,6 +74,7 @@ def simulate(
     tick_latency = np.zeros(K)  # virtual s from tick start to the tick's last plan sent
     rounds = np.zeros(K, dtype=np.int64)  # coordination rounds of each tick
     plan_information = np.full(K, np.nan)
+    see = observe or (lambda k, agents: None)
     score_rng = streams.generator(seed, run, streams.SCORE)
 
     def deliver(i: int, t: float) -> None:
@@ -134,6 +137,7 @@ def simulate(
                 plan_information[k] = swarm_information(
                     world.model, X, W, rec.states[k], rec.plans[k], sc.dynamics, score_rng
                 )
+        see(k, agents)
         if progress is not None:
             progress(k, K)
 
