@@ -154,6 +154,10 @@ def cmd_montecarlo(a: argparse.Namespace) -> int:
         f"{s['decision_ms_median']:.1f} ms median; wrote {out}/summary.json, runs.csv, "
         "curves.npz, fig3.png"
     )
+    from lmswarm.experiments import parquet
+
+    if parquet.available():  # the [data] extra: the same runs as Parquet tables
+        print("wrote " + ", ".join(str(p) for p in parquet.export_montecarlo(out)))
     return 0
 
 
@@ -533,6 +537,13 @@ def cmd_study_report(a: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_study_export(a: argparse.Namespace) -> int:
+    from lmswarm.experiments.parquet import export_study
+
+    print("wrote " + ", ".join(str(p) for p in export_study(a.dir, a.out)))
+    return 0
+
+
 def make_parser() -> argparse.ArgumentParser:
     from lmswarm.cli import recordings
 
@@ -581,6 +592,10 @@ def make_parser() -> argparse.ArgumentParser:
     q = ssub.add_parser("report", help="tables per factor from a study folder (report.md)")
     q.add_argument("dir", help="the study's output folder")
     q.set_defaults(func=cmd_study_report)
+    q = ssub.add_parser("export", help="a study folder's store as Parquet (replicates, curves)")
+    q.add_argument("dir", help="the study's output folder")
+    q.add_argument("--out", metavar="DIR", help="where to write (default: the study folder)")
+    q.set_defaults(func=cmd_study_export)
     p = sub.add_parser("table2", help="every method on the same seeds: Table 2, Fig. 2, 3")
     _scenario_args(p)
     p.add_argument("--runs", type=int, default=100, help="runs per method (default 100)")
