@@ -111,6 +111,7 @@ def run_swarm(
     hardened: bool = False,
     tls_dir: str | None = None,
     key_file: str | None = None,
+    mcap: str | None = None,
 ) -> int:
     """Spawn and supervise the world and agents; returns the exit code. ``key`` None runs
     unauthenticated (the children get ``--insecure``). ``hardened`` wires them over TLS with
@@ -153,6 +154,7 @@ def run_swarm(
                 insecure=insecure,
                 hardened=hardened,
                 tls_dir=tls_dir if hardened else None,
+                mcap=mcap,  # the world records the run live (agents/mcap_sink.py)
             ),
         )
         for i in range(n_agents):

@@ -126,9 +126,12 @@ class WorldProcess:
         wait_s: float = 30.0,
         tick_timeout: float | None = None,
         progress: Callable[[int, int], None] | None = None,
+        sink=None,
     ) -> RunResult:
-        """Run the mission; returns its result whatever happens (``status``, ``reason``)."""
+        """Run the mission; returns its result whatever happens (``status``, ``reason``).
+        ``sink.tick(run)`` is called at the end of every tick (agents/mcap_sink.py)."""
         run = _Run(self, pace, period, tick_timeout)
+        run.sink = sink
         try:
             run.wait_for_agents(wait_s)
             run.ticks(progress)
@@ -179,6 +182,7 @@ class _Run:
         self.order: set[int] = set()
         self.reported: set[int] = set()
         self.status, self.reason = "completed", ""
+        self.sink = None  # a live recording of every tick (agents/mcap_sink.py), or None
         s0 = w.world.initial_states()
         self.positions = {i: (float(s0[i, 0]), float(s0[i, 1])) for i in range(n)}
 
@@ -295,6 +299,8 @@ class _Run:
                 self._barrier_tick(t_tick)
             self.durations.append(time.monotonic() - t_tick)
             self._check_chain(k)
+            if self.sink is not None:
+                self.sink.tick(self)
             if progress is not None:
                 progress(k, K)
 

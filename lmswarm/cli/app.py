@@ -341,18 +341,28 @@ def cmd_world(a: argparse.Namespace) -> int:
     n = sc.scenario.agents
     _harden(a, conf, "world", n, key)
     bar = Progress(sc.scenario.n_steps + 1, label="ticks", quiet=a.quiet)
+    from lmswarm.cli.recordings import world_sink
+
+    sink = None
     try:
         with zenoh.open(conf) as session:
             w = WorldProcess(session, sc, a.seed, n, a.swarm, key)
+            sink = world_sink(a.mcap, sc, w.world, n)  # --mcap: a live recording, or None
             try:
                 res = w.run(
-                    a.pace, a.period, a.wait, a.tick_timeout, progress=lambda k, K: bar.update()
+                    a.pace,
+                    a.period,
+                    a.wait,
+                    a.tick_timeout,
+                    progress=lambda k, K: bar.update(),
+                    sink=sink,
                 )
             finally:
                 w.close()
     except zenoh.ZError as e:
         print(f"lmswarm world: cannot open the Zenoh session: {_first(e)}", file=sys.stderr)
         return 2
+    sink and sink.close(res)
     s = res.summary()
     code = {"completed": 0, "aborted": 1, "interrupted": 130}[res.status]
     if res.status == "aborted" or (res.status == "interrupted" and not os.environ.get(CHILD)):
@@ -427,6 +437,10 @@ def cmd_swarm(a: argparse.Namespace) -> int:
     except keys.KeyError_ as e:
         raise ConfigError(str(e)) from None
     out = Path(a.out or "results/swarm")
+    if a.mcap:
+        from lmswarm.cli.recordings import need
+
+        need("foxglove", "viz")
     p = sc.planner
     auth = "unauthenticated (--insecure)" if key is None else "authenticated"
     print(
@@ -450,6 +464,7 @@ def cmd_swarm(a: argparse.Namespace) -> int:
         a.hardened,
         a.tls_dir,
         a.key_file,
+        str(Path(a.mcap).resolve()) if a.mcap else None,
     )
 
 
@@ -628,6 +643,9 @@ def make_parser() -> argparse.ArgumentParser:
                 "seconds (default: 10 median tick durations, at least 2 s; 30 s for tick 0)",
             )
             p.add_argument("--plot", action="store_true", help="write fig2.png")
+            p.add_argument(
+                "--mcap", metavar="FILE", help="record the run live as MCAP (the world writes it)"
+            )
         if name == "agent":
             p.add_argument("--id", type=int, required=True, help="agent id, 0..N-1")
         if name == "swarm":

@@ -110,3 +110,14 @@ def cmd_export_mcap(a: argparse.Namespace) -> int:
     write_mcap(res, out)
     print(f"wrote {out} ({out.stat().st_size} bytes)")
     return 0
+
+
+def world_sink(path: str | None, sc, world, n: int):
+    """The world's live recording into ``path`` (agents/mcap_sink.py), after checking the
+    extra; None without a path."""
+    if path is None:
+        return None
+    need("foxglove", "viz")
+    from agents.mcap_sink import McapSink
+
+    return McapSink(path, sc, world, n)

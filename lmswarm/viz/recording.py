@@ -447,18 +447,24 @@ def run_logs(res: RunResult) -> list[tuple[int, str, str]]:
     c = res.counters
     out: list[tuple[int, str, str]] = []
     for i, v in (c.get("lost_agents") or {}).items():
-        out.append((int(v["tick"]), "warning", f"agent {i} lost"))
+        out.append((max(int(v["tick"]), 0), "warning", f"agent {i} lost"))
     for i, vs in (c.get("rejoined_agents") or {}).items():
         out += [(int(v["tick"]), "info", f"agent {i} rejoined") for v in vs]
     for i, v in enumerate(c.get("recoveries") or ()):
         if v:
             out.append((K, "warning", f"agent {i}: {v} re-seeds of its belief in the run"))
+    out += [(K, level, msg) for level, msg in end_logs(res)]
+    return sorted(out, key=lambda e: e[0])
+
+
+def end_logs(res: RunResult) -> list[tuple[str, str]]:
+    """The (level, message) lines of a run's end: its warnings, then its status."""
     s = res.summary()
-    out += [(K, "warning", w) for w in s.get("warnings", ())]
     level = "info" if res.status == "completed" else "error"
     reason = f" ({res.reason})" if res.reason else ""
-    out.append((K, level, f"run {res.status}{reason}: final RMSE {s['rmse']:.4g}"))
-    return sorted(out, key=lambda e: e[0])
+    return [("warning", w) for w in s.get("warnings", ())] + [
+        (level, f"run {res.status}{reason}: final RMSE {s['rmse']:.4g}")
+    ]
 
 
 def result_counters(res: RunResult) -> dict[str, Any]:
