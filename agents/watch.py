@@ -59,6 +59,7 @@ class Report:
     links: dict[str, int]
     missed_plans: int
     rejected: int
+    msg: P.Report | None = None  # the whole authenticated report (the live Foxglove view)
 
 
 @dataclass
@@ -224,6 +225,7 @@ class SwarmView:
             links=dict(r.links),
             missed_plans=c.get("missed_plans", 0),
             rejected=c.get("rejected", 0),
+            msg=r,
         )
         a.pending[rep.k] = rep
 
@@ -347,9 +349,11 @@ def watch(
     out: TextIO | None = None,
     tty: bool | None = None,
     key: bytes | None = None,
+    live=None,
 ) -> int:
     """Watch ``swarm`` until its stop tick; returns the exit code (see the module doc).
-    ``key`` None reads without authenticating (``--insecure``)."""
+    ``key`` None reads without authenticating (``--insecure``); ``live`` (agents/foxglove_live.py)
+    gets every event too and serves what it authenticates over the Foxglove WebSocket."""
     out = sys.stdout if out is None else out
     tty = (out.isatty() and not once) if tty is None else tty
     view = SwarmView(swarm, codec, key)
@@ -364,7 +368,7 @@ def watch(
             ),
         ]
         try:
-            return _loop(view, sink.q, once, timeout, out, tty)
+            return _loop(view, sink.q, once, timeout, out, tty, live)
         except KeyboardInterrupt:
             if tty:
                 out.write("\n")
@@ -376,6 +380,8 @@ def watch(
                     s.undeclare()
             with contextlib.suppress(Exception):
                 out.flush()
+            if live is not None:
+                live.close()
 
 
 def _loop(
@@ -385,6 +391,7 @@ def _loop(
     timeout: float | None,
     out: TextIO,
     tty: bool,
+    live=None,
 ) -> int:
     print(f"lmswarm watch: watching swarm {view.swarm!r}", file=sys.stderr)
     last_msg = time.monotonic()
@@ -401,8 +408,12 @@ def _loop(
             while True:
                 got = True
                 view.feed(*ev)
+                if live is not None:
+                    live.feed(ev)
                 ev = q.get_nowait()
         now = time.monotonic()
+        if live is not None:
+            live.publish(now)
         if got:
             last_msg = now
         if view.world_alive and not world_said:

@@ -479,7 +479,10 @@ def cmd_watch(a: argparse.Namespace) -> int:
     conf = _zconf(a)
     _harden(a, conf, "watch", a.agents or sc.scenario.agents, key)
     _graceful_sigterm()
-    return watch(conf, a.swarm, Codec(sc.quantizer.levels), a.once, a.timeout, key=key)
+    from lmswarm.cli.recordings import live_view
+
+    live = live_view(a, sc, key)  # --foxglove: the same run live over the Foxglove WebSocket
+    return watch(conf, a.swarm, Codec(sc.quantizer.levels), a.once, a.timeout, key=key, live=live)
 
 
 def cmd_table2(a: argparse.Namespace) -> int:
@@ -670,6 +673,12 @@ def make_parser() -> argparse.ArgumentParser:
         type=float,
         metavar="S",
         help="exit (code 1) after S seconds without any message (default: wait forever)",
+    )
+    p.add_argument(
+        "--foxglove",
+        metavar="[HOST:]PORT",
+        help="also serve the run live to Foxglove over its WebSocket protocol (host "
+        "127.0.0.1 unless given; port 0 picks a free one)",
     )
     p.set_defaults(func=cmd_watch)
     return ap

@@ -121,3 +121,32 @@ def world_sink(path: str | None, sc, world, n: int):
     from agents.mcap_sink import McapSink
 
     return McapSink(path, sc, world, n)
+
+
+def live_view(a: argparse.Namespace, sc, key: bytes | None):
+    """``watch --foxglove [HOST:]PORT``: the live Foxglove server (agents/foxglove_live.py),
+    or None without the flag. A bad address, or a port in use, is one line (exit 2)."""
+    if not a.foxglove:
+        return None
+    need("foxglove", "viz")
+    import sys
+
+    from agents.foxglove_live import FoxgloveLive, parse_address
+    from lmswarm.wire.codec import Codec
+
+    try:
+        host, port = parse_address(a.foxglove)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
+    n = a.agents or sc.scenario.agents
+    try:
+        live = FoxgloveLive(host, port, sc, n, a.swarm, Codec(sc.quantizer.levels), key)
+    except Exception as e:  # the SDK reports a bind failure as a plain exception
+        raise ConfigError(f"--foxglove {a.foxglove}: cannot serve there: {e}") from None
+    print(
+        f"lmswarm watch: Foxglove live view at ws://{host}:{live.port} "
+        "(Foxglove: Open connection -> Foxglove WebSocket)",
+        file=sys.stderr,
+        flush=True,
+    )
+    return live

@@ -156,12 +156,13 @@ class Recording:
     sc : the run's scenario; target : r (3,); n : agents; ``particles``: "last" (the final
     cloud only, written by :meth:`close`) or "every" (each tick's clouds given to
     :meth:`tick`); ``live``: flush after every tick (a finished run's replay writes
-    larger chunks, which compress better).
+    larger chunks, which compress better). ``path`` None writes no file: the channels go to
+    whatever else listens on the recording's context ``ctx`` (a Foxglove WebSocket server).
     """
 
     def __init__(
         self,
-        path: str | Path,
+        path: str | Path | None,
         sc: Scenario,
         target: np.ndarray,
         n: int,
@@ -178,9 +179,12 @@ class Recording:
         self.M, self.sc, self.n, self.every = M, sc, n, particles == "every"
         self.live = live
         self.target = np.asarray(target, dtype=float)
-        self.path = Path(path)
         self.ctx = fg.Context()
-        self.writer = fg.open_mcap(self.path, allow_overwrite=True, context=self.ctx)
+        self.writer = (
+            None
+            if path is None
+            else fg.open_mcap(Path(path), allow_overwrite=True, context=self.ctx)
+        )
         ctx = self.ctx
 
         def json_channel(topic: str, schema: dict) -> Any:
@@ -377,7 +381,7 @@ class Recording:
         if counters is not None:
             self.counters.log({"tick": k, **counters}, log_time=t_ns)
         self.last_t_ns = t_ns
-        if self.live:
+        if self.live and self.writer is not None:
             self.writer.flush()
 
     def _cloud(self, i: int, t_ns: int, X: np.ndarray, W: np.ndarray) -> None:
@@ -428,7 +432,8 @@ class Recording:
             for i, c in enumerate(clouds):
                 if c is not None:
                     self._cloud(i, self.last_t_ns, *c)
-        self.writer.close()
+        if self.writer is not None:
+            self.writer.close()
 
 
 def final_clouds(res: RunResult) -> list[tuple[np.ndarray, np.ndarray] | None]:
