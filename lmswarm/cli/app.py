@@ -79,11 +79,13 @@ def _print_run(s: dict) -> None:
 
 
 def cmd_simulate(a: argparse.Namespace) -> int:
+    from lmswarm.cli.recordings import SimulateOutputs
     from lmswarm.experiments.tasks import Progress
     from lmswarm.planning import methods
     from lmswarm.sim.simulator import simulate
 
     sc = build_scenario(a)
+    extra = SimulateOutputs(a)  # --mcap, --animate: checked before the run
     p = sc.planner
     label = p.method + (f"/{p.coordination}" if methods.get(p.method).coordinated else "")
     n = sc.scenario.agents
@@ -93,9 +95,11 @@ def cmd_simulate(a: argparse.Namespace) -> int:
         f"seed {a.seed}"
     )
     bar = Progress(sc.scenario.n_steps + 1, label="ticks", quiet=a.quiet)
-    res = simulate(sc, a.seed, progress=lambda k, K: bar.update())
+    res = simulate(sc, a.seed, progress=lambda k, K: bar.update(), observe=extra.observe)
     s = res.summary()
     _print_run(s)
+    for w in extra.write(res):
+        print("wrote " + w)
     if a.out:
         print("wrote " + ", ".join(_write_run(res, sc, Path(a.out), a.plot)))
     elif a.plot:
@@ -150,6 +154,10 @@ def cmd_montecarlo(a: argparse.Namespace) -> int:
         f"{s['decision_ms_median']:.1f} ms median; wrote {out}/summary.json, runs.csv, "
         "curves.npz, fig3.png"
     )
+    from lmswarm.experiments import parquet
+
+    if parquet.available():  # the [data] extra: the same runs as Parquet tables
+        print("wrote " + ", ".join(str(p) for p in parquet.export_montecarlo(out)))
     return 0
 
 
@@ -333,18 +341,28 @@ def cmd_world(a: argparse.Namespace) -> int:
     n = sc.scenario.agents
     _harden(a, conf, "world", n, key)
     bar = Progress(sc.scenario.n_steps + 1, label="ticks", quiet=a.quiet)
+    from lmswarm.cli.recordings import world_sink
+
+    sink = None
     try:
         with zenoh.open(conf) as session:
             w = WorldProcess(session, sc, a.seed, n, a.swarm, key)
+            sink = world_sink(a.mcap, sc, w.world, n)  # --mcap: a live recording, or None
             try:
                 res = w.run(
-                    a.pace, a.period, a.wait, a.tick_timeout, progress=lambda k, K: bar.update()
+                    a.pace,
+                    a.period,
+                    a.wait,
+                    a.tick_timeout,
+                    progress=lambda k, K: bar.update(),
+                    sink=sink,
                 )
             finally:
                 w.close()
     except zenoh.ZError as e:
         print(f"lmswarm world: cannot open the Zenoh session: {_first(e)}", file=sys.stderr)
         return 2
+    sink and sink.close(res)
     s = res.summary()
     code = {"completed": 0, "aborted": 1, "interrupted": 130}[res.status]
     if res.status == "aborted" or (res.status == "interrupted" and not os.environ.get(CHILD)):
@@ -419,6 +437,10 @@ def cmd_swarm(a: argparse.Namespace) -> int:
     except keys.KeyError_ as e:
         raise ConfigError(str(e)) from None
     out = Path(a.out or "results/swarm")
+    if a.mcap:
+        from lmswarm.cli.recordings import need
+
+        need("foxglove", "viz")
     p = sc.planner
     auth = "unauthenticated (--insecure)" if key is None else "authenticated"
     print(
@@ -442,6 +464,7 @@ def cmd_swarm(a: argparse.Namespace) -> int:
         a.hardened,
         a.tls_dir,
         a.key_file,
+        str(Path(a.mcap).resolve()) if a.mcap else None,
     )
 
 
@@ -456,7 +479,10 @@ def cmd_watch(a: argparse.Namespace) -> int:
     conf = _zconf(a)
     _harden(a, conf, "watch", a.agents or sc.scenario.agents, key)
     _graceful_sigterm()
-    return watch(conf, a.swarm, Codec(sc.quantizer.levels), a.once, a.timeout, key=key)
+    from lmswarm.cli.recordings import live_view
+
+    live = live_view(a, sc, key)  # --foxglove: the same run live over the Foxglove WebSocket
+    return watch(conf, a.swarm, Codec(sc.quantizer.levels), a.once, a.timeout, key=key, live=live)
 
 
 def cmd_table2(a: argparse.Namespace) -> int:
@@ -529,7 +555,16 @@ def cmd_study_report(a: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_study_export(a: argparse.Namespace) -> int:
+    from lmswarm.experiments.parquet import export_study
+
+    print("wrote " + ", ".join(str(p) for p in export_study(a.dir, a.out)))
+    return 0
+
+
 def make_parser() -> argparse.ArgumentParser:
+    from lmswarm.cli import recordings
+
     ap = argparse.ArgumentParser(
         prog="lmswarm",
         description="Cooperative emitter localization by a patrolling swarm: simulator and "
@@ -539,7 +574,15 @@ def make_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("simulate", help="one seeded run of a scenario")
     _scenario_args(p)
     p.add_argument("--plot", action="store_true", help="write fig2.png (routes, particles)")
+    recordings.add_simulate_args(p)
     p.set_defaults(func=cmd_simulate)
+    p = sub.add_parser("export", help="a saved run or study in open formats (MCAP, Parquet)")
+    esub = p.add_subparsers(dest="export_command", required=True, metavar="FORMAT")
+    q = esub.add_parser("mcap", help="a run folder's result.npz as an MCAP recording")
+    q.add_argument("dir", help="the run's folder (simulate --out, swarm --out)")
+    add_scenario_flags(q)  # the run's scenario: its digest must match result.npz's
+    q.add_argument("--out", metavar="FILE", help="the recording (default DIR/run.mcap)")
+    q.set_defaults(func=recordings.cmd_export_mcap)
     p = sub.add_parser("montecarlo", help="many seeded runs, resumable; Table 2 row")
     _scenario_args(p)
     p.add_argument("--runs", type=int, default=100, help="number of runs (default 100)")
@@ -567,6 +610,10 @@ def make_parser() -> argparse.ArgumentParser:
     q = ssub.add_parser("report", help="tables per factor from a study folder (report.md)")
     q.add_argument("dir", help="the study's output folder")
     q.set_defaults(func=cmd_study_report)
+    q = ssub.add_parser("export", help="a study folder's store as Parquet (replicates, curves)")
+    q.add_argument("dir", help="the study's output folder")
+    q.add_argument("--out", metavar="DIR", help="where to write (default: the study folder)")
+    q.set_defaults(func=cmd_study_export)
     p = sub.add_parser("table2", help="every method on the same seeds: Table 2, Fig. 2, 3")
     _scenario_args(p)
     p.add_argument("--runs", type=int, default=100, help="runs per method (default 100)")
@@ -599,6 +646,9 @@ def make_parser() -> argparse.ArgumentParser:
                 "seconds (default: 10 median tick durations, at least 2 s; 30 s for tick 0)",
             )
             p.add_argument("--plot", action="store_true", help="write fig2.png")
+            p.add_argument(
+                "--mcap", metavar="FILE", help="record the run live as MCAP (the world writes it)"
+            )
         if name == "agent":
             p.add_argument("--id", type=int, required=True, help="agent id, 0..N-1")
         if name == "swarm":
@@ -623,6 +673,12 @@ def make_parser() -> argparse.ArgumentParser:
         type=float,
         metavar="S",
         help="exit (code 1) after S seconds without any message (default: wait forever)",
+    )
+    p.add_argument(
+        "--foxglove",
+        metavar="[HOST:]PORT",
+        help="also serve the run live to Foxglove over its WebSocket protocol (host "
+        "127.0.0.1 unless given; port 0 picks a free one)",
     )
     p.set_defaults(func=cmd_watch)
     return ap

@@ -135,6 +135,7 @@ class Simulation:
         progress: Callable[[int, int], None] | None = None,
         netem: NetemConfig | None = None,
         score_plans: bool = False,
+        observe: Callable[[int, list[AgentCore]], None] | None = None,
     ):
         self._t_start = time.perf_counter()
         sc = self.scenario = scenario
@@ -151,6 +152,7 @@ class Simulation:
         self.k = 0
         self.last: Tick | None = None
         self._progress = progress
+        self._observe = observe  # observe(k, agents) after tick k: read-only (a recording)
         self._score_plans = bool(score_plans)
         self._inbox: list[list] = [[] for _ in range(self.n)]  # heaps of (t, n, sender, tick, b)
         self._counter = itertools.count()
@@ -210,6 +212,8 @@ class Simulation:
                 X, W = agents[0].belief.particles()
                 args = (X, W, rec.states[k], rec.plans[k], self.scenario.dynamics)
                 self._plan_information[k] = swarm_information(world.model, *args, self._score_rng)
+        if self._observe is not None:
+            self._observe(k, agents)
         if self._progress is not None:
             self._progress(k, K)
         self.k += 1
@@ -389,7 +393,8 @@ class Simulation:
     def _copy(self) -> Simulation:
         """An independent copy for a look-ahead: the read-only parts (scenario, models,
         codecs, methods) shared, the rest (beliefs, streams, links, inboxes) copied."""
-        memo: dict[int, object] = {id(self._progress): None, id(self.scenario): self.scenario}
+        memo: dict[int, object] = {id(self._progress): None, id(self._observe): None}
+        memo[id(self.scenario)] = self.scenario  # a look-ahead reports and records nothing
         for ag in self.agents:
             for shared in (ag.model, ag.codec, ag.method, ag.sc):
                 memo[id(shared)] = shared
@@ -440,8 +445,10 @@ def simulate(
     progress: Callable[[int, int], None] | None = None,
     netem: NetemConfig | None = None,
     score_plans: bool = False,
+    observe: Callable[[int, list[AgentCore]], None] | None = None,
 ) -> RunResult:
     """Run one seeded mission to the end (a :class:`Simulation`; see it for the model of
     time, links and coordination); same (scenario, seed, run) gives identical results.
-    ``progress(k, K)`` is called after each tick k."""
-    return Simulation(scenario, seed, run, progress, netem, score_plans).run_to_end()
+    ``progress(k, K)`` is called after each tick k, ``observe(k, agents)`` (read-only: e.g. a
+    recording of every tick's clouds) just before it."""
+    return Simulation(scenario, seed, run, progress, netem, score_plans, observe).run_to_end()
