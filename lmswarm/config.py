@@ -13,15 +13,46 @@ import dataclasses
 import hashlib
 import json
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 # one validation helper for every configuration; ConfigError and read_toml are also this
 # module's public names (the CLI catches ConfigError from any of them)
-from lmswarm.planning.methods import METHODS  # the planning methods' registry (live, read-only)
+from lmswarm.planning.methods import METHODS as _REGISTERED  # the methods' registry (live)
 from netem import validation
 from netem.validation import ConfigError, check, read_toml
+
+
+class _Methods(Sequence[str]):
+    """The valid ``planner.method`` values: the registered methods' names (a live, read-only
+    view), and any ``policy:pkg.module:fn``, registered when first asked for
+    (:func:`lmswarm.planning.policy.resolve`; a policy that cannot be loaded is a
+    :class:`ConfigError` naming why)."""
+
+    def __getitem__(self, i):
+        return _REGISTERED[i]
+
+    def __len__(self) -> int:
+        return len(_REGISTERED)
+
+    def __contains__(self, name: object) -> bool:
+        if isinstance(name, str) and name.startswith("policy:"):
+            from lmswarm.planning.policy import resolve
+
+            return resolve(name)
+        return name in _REGISTERED
+
+    def __iter__(self):
+        return iter(_REGISTERED)
+
+    def __repr__(self) -> str:
+        return repr(_REGISTERED)
+
+
+#: the choices of ``--method`` and of the study's ``method`` factor
+METHODS: Sequence[str] = _Methods()
 
 
 @dataclass(frozen=True, slots=True)

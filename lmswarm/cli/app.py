@@ -467,7 +467,9 @@ def cmd_table2(a: argparse.Namespace) -> int:
     if a.runs < 1 or a.jobs < 1:
         raise ConfigError("--runs and --jobs must be >= 1")
     methods = tuple(a.methods.split(",")) if a.methods else names()
-    bad = [m for m in methods if m not in names()]
+    if a.method and a.method not in methods:  # --method adds one, e.g. policy:pkg.module:fn
+        methods += (a.method,)
+    bad = [m for m in methods if m not in METHODS]  # METHODS also loads policy:pkg.module:fn
     if bad:
         raise ConfigError(f"--methods: unknown {', '.join(bad)}; valid: {', '.join(names())}")
     out = Path(a.out or "results/table2")
@@ -571,7 +573,9 @@ def make_parser() -> argparse.ArgumentParser:
     _scenario_args(p)
     p.add_argument("--runs", type=int, default=100, help="runs per method (default 100)")
     p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes")
-    p.add_argument("--methods", help=f"comma-separated subset of {','.join(METHODS)}")
+    p.add_argument(
+        "--methods", help=f"comma-separated subset of {','.join(METHODS)} (or policy:pkg.module:fn)"
+    )
     p.set_defaults(func=cmd_table2)
     for name, func, helptext in (
         ("swarm", cmd_swarm, "the world and N agent processes over Zenoh on loopback"),

@@ -48,10 +48,25 @@ class Flag:
         return f" (default: {getattr(getattr(Scenario(), section), key)})"
 
 
+def _method(name: str) -> str:
+    """``--method``: a policy that cannot be loaded is an argparse error saying why."""
+    try:
+        name in METHODS  # noqa: B015  # registers a policy:pkg.module:fn (lmswarm.config)
+    except ConfigError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    return name
+
+
 FLAGS: tuple[Flag, ...] = (
     Flag("--scenario", None, "TOML scenario (default: the paper's)", metavar="FILE"),
     Flag("--seed", None, "root seed, an integer >= 0 (default 0)", int, default=0),
-    Flag("--method", ("planner", "method"), "planning method", choices=METHODS),
+    Flag(
+        "--method",
+        ("planner", "method"),
+        "planning method, or policy:pkg.module:fn (a policy, docs/envs.md)",
+        _method,
+        choices=METHODS,
+    ),
     Flag(
         "--coordination",
         ("planner", "coordination"),

@@ -60,6 +60,9 @@ def _row_from_npz(path: Path) -> RunRow:
 
 def _worker(args: tuple[Scenario, int, int, str]) -> tuple[int, str]:
     scenario, seed, run, path = args
+    from lmswarm.planning.policy import resolve
+
+    resolve(scenario.planner.method)  # a policy:pkg.module:fn, in a fresh worker too
     res = simulate(scenario, seed, run)
     res.save(path)
     return run, path

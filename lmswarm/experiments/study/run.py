@@ -57,6 +57,9 @@ def run_replicate(
 
 
 def _worker(args: tuple[Cell, int, int, bool]) -> dict[str, Any]:
+    from lmswarm.planning.policy import resolve
+
+    resolve(args[0].scenario.planner.method)  # a policy:pkg.module:fn, in a fresh worker too
     return run_replicate(*args)
 
 
