@@ -121,3 +121,19 @@ def test_montecarlo_jobs_2_from_the_command_line(toy):
     )
     assert bad.returncode == 2 and "cannot import nope" in bad.stderr
     assert "Traceback" not in bad.stderr
+
+
+def test_a_study_takes_a_policy_method(toy):
+    from lmswarm.experiments.study import Study, run_study
+
+    spec = {
+        "methods": ["random", "policy:toy_policy:first_allowed"],
+        "study": {"name": "pol", "seed": 0, "replicates": 1, "references": []},
+        "base": {"scenario": {"n_steps": 2}, "filter": {"particles": 30}},
+    }
+    study = Study.from_dict(spec)
+    got = {c.scenario.planner.method for c in study.cells()}
+    assert got == {"random", "policy:toy_policy:first_allowed"}
+    assert run_study(study, toy / "study", jobs=1, progress=False) == 2  # replicates run
+    with pytest.raises(ConfigError, match="cannot import nope"):
+        Study.from_dict({**spec, "methods": ["policy:nope:fn"]})

@@ -303,7 +303,7 @@ def _aliases(data: dict[str, Any], st: dict[str, Any]) -> dict[str, tuple[Any, .
         if not isinstance(vals, list) or not vals:
             raise ConfigError(f"{key} must be a non-empty list of {valid}")
         for v in vals:
-            if v not in valid:
+            if v not in FACTORS[name].choices:  # lmswarm.config.METHODS loads policy:... too
                 raise ConfigError(f"{key}: {v!r} is not one of {valid}")
         grid[name] = tuple(vals)
     return grid
