@@ -86,20 +86,23 @@ def test_policy_errors_are_one_line(toy):
 
 
 def _run_worker(args):
-    from lmswarm.experiments.montecarlo import _worker
+    from lmswarm.experiments.study.run import _worker
 
     return _worker(args)
 
 
 def test_a_fresh_worker_process_imports_the_policy(toy):
     """A spawned worker (as a Dask worker: nothing inherited) resolves the policy itself."""
-    sc = small("policy:toy_policy:first_allowed", steps=2)
-    path = str(toy / "run_0000.npz")
+    from lmswarm.experiments.montecarlo import montecarlo_cell
+
+    cell = montecarlo_cell(small("policy:toy_policy:first_allowed", steps=2))
     ctx = multiprocessing.get_context("spawn")
     with ctx.Pool(1) as pool:
-        assert pool.apply(_run_worker, ((sc, 0, 0, path),)) == (0, path)
-    with np.load(path) as z:
+        row = pool.apply(_run_worker, ((cell, 0, 0, False, "run_0000.npz", str(toy)),))
+    assert np.isfinite(row["rmse"])
+    with np.load(toy / "run_0000.npz") as z:
         assert z["plans"].shape == (2, 4, 3)
+        assert (z["plans"][:, :, 1:] == -1).all()  # the policy's plans (a,)
 
 
 def test_montecarlo_jobs_2_from_the_command_line(toy):
