@@ -29,7 +29,7 @@ from pettingzoo import ParallelEnv
 from lmswarm.config import ConfigError, Scenario
 from lmswarm.envs.spaces import action_space, observation_space
 from lmswarm.estimation.metrics import swarm_rmse
-from lmswarm.planning.policy import ACTIONS, PolicyError, action_mask, observe
+from lmswarm.planning.policy import ACTIONS, PolicyError, action_mask, checked_action, observe
 from lmswarm.sim.simulator import Simulation
 
 #: reward options: the swarm's entropy reduction (default), the information the agent's own
@@ -215,7 +215,7 @@ class SwarmEnv(ParallelEnv):
                 return _clip(int(a), mask, int(self._expert[i]))
             except (TypeError, ValueError):
                 pass  # not an action at all: refused below
-        return _checked(a, mask, f"step: {agent} at tick {self.sim.k}")
+        return checked_action(a, mask, f"step: {agent} at tick {self.sim.k}")
 
     def _fly(self, want: dict[int, int]) -> Simulation:
         """The simulation after this tick, every live agent flying ``want[i]``."""
@@ -267,12 +267,6 @@ class SwarmEnv(ParallelEnv):
             "rmse": rmse,
             "entropy": entropy,
         }
-
-
-def _checked(a: Any, mask: np.ndarray, who: str) -> int:
-    from lmswarm.planning.policy import checked_action
-
-    return checked_action(a, mask, who)
 
 
 def _clip(a: int, mask: np.ndarray, expert: int) -> int:
