@@ -364,7 +364,7 @@ def test_dask_cluster_gives_the_rows_of_local_processes(tmp_path, monkeypatch):
     assert run_study(two, local, jobs=2, progress=False) == 8
     assert run_study(one, mixed, jobs=1, progress=False) == 4  # replicate 0 here ...
     with distributed.LocalCluster(
-        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0"
     ) as cluster:
         addr = cluster.scheduler_address
         assert run_study(two, mixed, progress=False, dask=addr) == 4  # ... replicate 1 there
