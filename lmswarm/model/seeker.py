@@ -46,6 +46,24 @@ BEAR_NODES = 6  # ... and every bearing cell up to L = 8, then 6 Gauss nodes, on
 _LN10 = math.log(10.0)
 
 
+def mean_rss(g, alpha, mu: float):
+    """Mean rss of eq. 4, ``mu log10(1 + g / alpha)`` with ``g = max(range_max - d, 0)`` the
+    range of eq. 5 (arrays broadcast; written ``mu log1p(g / alpha) / ln 10``, the one form
+    every caller uses)."""
+    return mu * np.log1p(g / alpha) / _LN10
+
+
+def rss_range(m, alpha, mu: float):
+    """The inverse of :func:`mean_rss` in g: ``g = alpha (10^(m / mu) - 1)`` (eqs. 4, 5)."""
+    return alpha * (10.0 ** (m / mu) - 1.0)
+
+
+def _clip(x: np.ndarray, lo, hi) -> np.ndarray:
+    """``np.clip(x, lo, hi)`` as two ufunc calls (the same values; np.clip's Python wrapper
+    costs more than the clip on the small arrays of the hot paths)."""
+    return np.minimum(np.maximum(x, lo), hi)
+
+
 @dataclass(frozen=True, slots=True)
 class Measurement:
     """A raw seeker reading: ``detected`` with ``rss`` and absolute bearing ``bear`` (rad)."""
@@ -91,7 +109,17 @@ class SeekerModel:
         self._Gx_grid = np.linspace(-3 * np.pi, 3 * np.pi, self._Gx.size)  # where _Gx is
         self._inv_h = n / (2 * np.pi)
         assert self._Gx.size == 3 * n + 1
-        self._silent = seeker.beyond_range == "silent"
+        self.silent = seeker.beyond_range == "silent"  # no detection beyond range_max
+        # the cell of each outcome, (L*L + 1,) each: rss [lo, hi), relative bearing [blo, bhi)
+        o = np.arange(self.n_outcomes)
+        det = o != self.NO_DET
+        a, b = np.where(det, o // self.L, 0), np.where(det, o % self.L, 0)
+        self._cells = (
+            np.where(det, self.rss_edges[a], 0.0),
+            np.where(det, self.rss_edges[a + 1], np.inf),
+            np.where(det, self.bear_edges[b], -self.fov),
+            np.where(det, self.bear_edges[b + 1], self.fov),
+        )
         # the planner's tables are built with the model (shared by equal models), so the
         # first planning decision costs what the others do (a swarm agent plans on a deadline)
         self._tables: dict[str, CellTables] = {"bounded": CellTables(self, "bounded")}
@@ -112,13 +140,21 @@ class SeekerModel:
         covers every argument the likelihoods form; others are reduced by periodicity.
         """
         x = np.asarray(x, dtype=float)
-        if x.size and np.max(np.abs(x)) >= 3 * np.pi:
+        if x.size and (
+            np.maximum.reduce(x, None) >= 3 * np.pi or np.minimum.reduce(x, None) <= -3 * np.pi
+        ):
             n = np.floor((x + np.pi) / (2 * np.pi))
             return n + self.G(x - 2 * np.pi * n)
         u = (x + 3 * np.pi) * self._inv_h
         i = u.astype(np.int64)
-        np.clip(i, 0, self._Gx.size - 2, out=i)
-        return np.take(self._Gx, i) + (u - i) * np.take(self._dGx, i)
+        np.maximum(i, 0, out=i)
+        np.minimum(i, self._Gx.size - 2, out=i)
+        return self._Gx.take(i) + (u - i) * self._dGx.take(i)
+
+    def G_inverse(self, y: np.ndarray) -> np.ndarray:
+        """The inverse of :meth:`G` on [-3 pi, 3 pi] (linear interpolation in the same table):
+        the noise value w with G(w) = y, for drawing w by inverse CDF."""
+        return np.interp(y, self._Gx, self._Gx_grid)
 
     def sample_noise(self, rng: np.random.Generator, size=None) -> np.ndarray:
         """Bearing noise w of eq. 7: t_df with probability xi, else Gaussian."""
@@ -128,7 +164,7 @@ class SeekerModel:
         return np.where(rng.random(size=size) < c.xi, t, g)
 
     # -- geometry ------------------------------------------------------------------------
-    def _geometry(self, X: np.ndarray, poses: np.ndarray):
+    def geometry(self, X: np.ndarray, poses: np.ndarray):
         """Mean rss ``m``, in-range mask and relative true bearing for ``X:(N,3)``, ``poses:(P,3)``.
 
         Returns arrays of shape (P, N).
@@ -138,8 +174,8 @@ class SeekerModel:
         dy = X[None, :, 1] - poses[:, None, 1]
         dist = np.hypot(dx, dy)
         rng_ = np.maximum(c.range_max - dist, 0.0)  # eq. 5, max(range_max - dist, 0)
-        m = c.mu * np.log1p(rng_ / X[None, :, 2]) / _LN10  # eq. 4 mean
-        inr = dist < c.range_max if self._silent else np.ones_like(dist, dtype=bool)
+        m = mean_rss(rng_, X[None, :, 2], c.mu)  # eq. 4 mean
+        inr = dist < c.range_max if self.silent else np.ones_like(dist, dtype=bool)
         delta = np.arctan2(dy, dx) - poses[:, None, 2]  # eq. 6, relative to heading
         # both angles lie in (-pi, pi], so one shift wraps the difference
         delta -= (2 * np.pi) * (delta > np.pi)
@@ -150,7 +186,7 @@ class SeekerModel:
     def sample(self, rng: np.random.Generator, pose: np.ndarray, r: np.ndarray) -> Measurement:
         """Draw one raw measurement at ``pose : (3,)`` of the emitter ``r : (3,)`` (eqs. 4-8)."""
         pose = np.asarray(pose, dtype=float).reshape(1, 3)
-        m, inr, delta = self._geometry(np.asarray(r, dtype=float).reshape(1, 3), pose)
+        m, inr, delta = self.geometry(np.asarray(r, dtype=float).reshape(1, 3), pose)
         rss = float(m[0, 0] + self.cfg.sigma_rss * rng.standard_normal())  # eq. 4
         rel = float(wrap(delta[0, 0] + self.sample_noise(rng)))  # eqs. 6-7
         detected = bool(inr[0, 0]) and rss >= 0.0 and abs(rel) <= self.fov  # eq. 8
@@ -170,7 +206,7 @@ class SeekerModel:
         ``Pb : (P, N, L)`` (bearing cell masses). Outcome probabilities are
         ``Pr[..., a] * Pb[..., b]`` and ``1 - Pr.sum(-1) * Pb.sum(-1)`` for no detection.
         """
-        m, inr, delta = self._geometry(X, np.atleast_2d(poses))
+        m, inr, delta = self.geometry(X, np.atleast_2d(poses))
         s = self.cfg.sigma_rss
         # p(a | r) = F(q_{a+1}) - F(q_a) written as ndtr(m - q_a) - ndtr(m - q_{a+1}) (eq. 21)
         Fr = ndtr((m[..., None] - self.rss_edges) / s)
@@ -195,20 +231,18 @@ class SeekerModel:
         """
         poses = np.atleast_2d(poses)
         o = np.asarray(outcomes, dtype=np.int64).reshape(-1)
-        m, inr, delta = self._geometry(X, poses)  # (M, N)
+        m, inr, delta = self.geometry(X, poses)  # (M, N)
         s = self.cfg.sigma_rss
         det = o != self.NO_DET
-        a = np.where(det, o // self.L, 0)
-        b = np.where(det, o % self.L, 0)
-        lo = np.where(det, self.rss_edges[a], 0.0)[:, None]
-        hi = np.where(det, self.rss_edges[a + 1], np.inf)[:, None]
-        blo = np.where(det, self.bear_edges[b], -self.fov)[:, None]
-        bhi = np.where(det, self.bear_edges[b + 1], self.fov)[:, None]
-        pr = ndtr((m - lo) / s) - ndtr((m - hi) / s)  # cell mass (all of rss >= 0 for NO_DET)
-        pb = self.G(bhi - delta) - self.G(blo - delta)
+        # each outcome's cell [lo, hi) x [blo, bhi) (all of rss >= 0 in view for NO_DET)
+        lo, hi, blo, bhi = (e.take(o)[:, None] for e in self._cells)
+        pr = ndtr((m - lo) / s) - ndtr((m - hi) / s)  # cell mass
+        Gb = self.G(np.concatenate([bhi - delta, blo - delta]))
+        M = len(o)
+        pb = Gb[:M] - Gb[M:]
         pdet = inr * pr * pb
         p = np.where(det[:, None], pdet, 1.0 - pdet)
-        return np.clip(p, 0.0, 1.0).T
+        return _clip(p, 0.0, 1.0).T
 
     def loglik(
         self, X: np.ndarray, poses: np.ndarray, outcomes: np.ndarray, floor: float = 0.0
@@ -274,7 +308,9 @@ def _tables(model_key: tuple, rule: str):
     span = np.stack([has.argmax(0), has.shape[0] - 1 - has[::-1].argmax(0)])
     f32 = np.float32
     R, RX = (np.vstack([T, np.zeros(T.shape[1])]).astype(f32) for T in (R, RX))  # + zero row
-    out = (R, B.astype(f32), RX, BX.astype(f32), wr.astype(f32), wb.astype(f32), span)
+    # C order: a particle's row is contiguous, so gathering rows (ndarray.take) copies blocks
+    R, B, RX, BX = (np.ascontiguousarray(T, dtype=f32) for T in (R, B, RX, BX))
+    out = (R, B, RX, BX, wr.astype(f32), wb.astype(f32), span)
     for T in out:
         T.setflags(write=False)
     return hm, len(dg) - 1, out
@@ -320,9 +356,10 @@ class CellTables:
 
     def locate(self, X: np.ndarray, poses: np.ndarray) -> Located:
         """Table rows of particles ``X : (N, 3)`` seen from ``poses : (P, 3)``."""
-        m, inr, delta = self.model._geometry(X, np.atleast_2d(poses))
+        m, inr, delta = self.model.geometry(X, np.atleast_2d(poses))
         i = np.minimum((m * self._inv_hm + 0.5).astype(np.int64), self._zero - 1)
-        i[~inr] = self._zero
+        if self.model.silent:
+            np.copyto(i, self._zero, where=~inr)
         j = ((delta + np.pi) * self._inv_hd + 0.5).astype(np.int64)
         return Located(i, j)
 
@@ -342,18 +379,18 @@ class CellTables:
         Hc = -sum_qr w_q v_r Pr_q Pb_r log(Pr_q Pb_r) - nd log nd = H~r S~b + H~b S~r + h(nd).
         """
         c0, c1, _ = cols.indices(self.Qr)
-        # fancy indexing gathers whole rows (memcpy each); np.take along axis 0 copies element
-        # by element, 3x slower for the 67-wide rows at K = 6-8
-        r = self.RX[loc.i]
-        b = self.BX[loc.j]
-        nd = np.clip(1.0 - r[..., 2] * b[..., 2], 0.0, 1.0)
+        # the tables are C-ordered: ndarray.take along axis 0 copies whole rows, 5x faster
+        # than fancy indexing here
+        r = self.RX.take(loc.i, axis=0)
+        b = self.BX.take(loc.j, axis=0)
+        nd = _clip(1.0 - r[..., 2] * b[..., 2], 0.0, 1.0)
         Hc = r[..., 1] * b[..., 0] + b[..., 1] * r[..., 0] - xlogy(nd, nd)
         return r[..., 3 + c0 : 3 + c1], b[..., 3:], nd, Hc
 
     def no_detection(self, loc: Located) -> np.ndarray:
         """P(no detection | r_n), ``(P, N)``: 1 - P(in range, rss >= 0) P(in view)."""
-        sr, sb = np.take(self._Rd, loc.i), np.take(self._Bd, loc.j)
-        return np.clip(1.0 - sr * sb, 0.0, 1.0)
+        sr, sb = self._Rd.take(loc.i), self._Bd.take(loc.j)
+        return _clip(1.0 - sr * sb, 0.0, 1.0)
 
     def sample(self, loc: Located, anc: np.ndarray, U: np.ndarray) -> np.ndarray:
         """Outcomes drawn at each pose from particles ``anc : (S,)`` with uniforms ``U``.
@@ -371,10 +408,11 @@ class CellTables:
         s = model.cfg.sigma_rss
         lo = ndtr(-m / s)  # P(rss < 0 | m)
         rss = m + s * ndtri(np.minimum(lo + U[..., 1] * (1.0 - lo), 1.0))  # eq. 4, rss >= 0
-        a = np.clip(rss * (L / model.rss_max), 0, L - 1).astype(np.int64)  # eq. 20
-        G0, G1 = model.G(-model.fov - delta), model.G(model.fov - delta)
-        w = np.interp(G0 + U[..., 2] * (G1 - G0), model._Gx, model._Gx_grid)  # eq. 7, in view
-        b = np.clip((delta + w + model.fov) * (L / (2 * model.fov)), 0, L - 1).astype(np.int64)
+        a = _clip(rss * (L / model.rss_max), 0, L - 1).astype(np.int64)  # eq. 20
+        G01 = model.G(np.stack([-model.fov - delta, model.fov - delta]))
+        G0, G1 = G01[0], G01[1]
+        w = model.G_inverse(G0 + U[..., 2] * (G1 - G0))  # eq. 7, in view
+        b = _clip((delta + w + model.fov) * (L / (2 * model.fov)), 0, L - 1).astype(np.int64)
         return np.where(det, a * L + b, L * L)
 
     def lik(self, loc: Located, o: np.ndarray, nd: np.ndarray | None = None) -> np.ndarray:
@@ -386,7 +424,7 @@ class CellTables:
         det = o < L * L
         a = np.where(det, o // L, 0)[:, :, None]
         b = np.where(det, o % L, 0)[:, :, None]
-        pr = np.take(self._Rf, loc.i[:, None, :] * L + a)  # (P, S, N)
-        pb = np.take(self._Bf, loc.j[:, None, :] * L + b)
+        pr = self._Rf.take(loc.i[:, None, :] * L + a)  # (P, S, N)
+        pb = self._Bf.take(loc.j[:, None, :] * L + b)
         nd = self.no_detection(loc) if nd is None else nd
         return np.where(det[..., None], pr * pb, nd[:, None, :])

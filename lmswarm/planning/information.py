@@ -32,6 +32,8 @@ cell by cell at K bits, at O(1) cost each.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 from scipy.special import xlogy
 
@@ -75,6 +77,42 @@ def _normalize_rows(lw: np.ndarray) -> np.ndarray:
     return w.astype(np.float32)
 
 
+def prefix_tree(keys: np.ndarray) -> tuple[tuple[int, np.ndarray, np.ndarray, np.ndarray], ...]:
+    """The prefix tree of candidates ``keys : (C, M)``, one level per symbol j: the number of
+    nodes (distinct prefixes ``keys[:, :j + 1]``, in lexicographic order), ``first`` (a
+    candidate holding each node), ``inv : (C,)`` (each candidate's node) and ``par`` (each
+    node's parent at level j - 1; zeros at level 0), as ``np.unique(keys[:, :j + 1], axis=0,
+    return_index=True, return_inverse=True)`` gives them. Cached by the keys' values: a run
+    plans over a few candidate sets only (the safe subsets of the 3^T sequences)."""
+    keys = np.ascontiguousarray(keys, dtype=np.int64)
+    return _prefix_tree(keys.shape, keys.tobytes())
+
+
+@lru_cache(maxsize=256)
+def _prefix_tree(shape: tuple[int, int], data: bytes):
+    keys = np.frombuffer(data, dtype=np.int64).reshape(shape)
+    C, M = shape
+    base = int(keys.max()) - min(int(keys.min()), 0) + 1 if keys.size else 1
+    code = np.zeros(C, dtype=np.int64)  # the prefix as a number, most significant first:
+    parent_of = np.zeros(C, dtype=np.int64)  # numbers sort as the rows do
+    levels = []
+    for j in range(M):
+        if base ** (j + 1) < 2**62:
+            code = code * base + (keys[:, j] - min(int(keys.min()), 0))
+            _, first, inv = np.unique(code, return_index=True, return_inverse=True)
+        else:  # too long to number: the rows themselves
+            _, first, inv = np.unique(
+                keys[:, : j + 1], axis=0, return_index=True, return_inverse=True
+            )
+        inv = inv.reshape(-1)
+        par = parent_of[first]
+        for a in (first, inv, par):
+            a.setflags(write=False)
+        levels.append((int(first.size), first, inv, par))
+        parent_of = inv
+    return tuple(levels)
+
+
 def rb_information(
     model: SeekerModel,
     X: np.ndarray,
@@ -114,13 +152,7 @@ def rb_information(
     total = np.zeros(C)
     lw_par = lw[None]
     W_par = _normalize_rows(lw_par)
-    parent_of = np.zeros(C, dtype=np.int64)
-    for j in range(M):
-        uniq, first, inv = np.unique(
-            keys[:, : j + 1], axis=0, return_index=True, return_inverse=True
-        )
-        inv = inv.reshape(-1)
-        par = parent_of[first]  # parent node of each new node
+    for j, (n_nodes, first, inv, par) in enumerate(prefix_tree(keys)):
         loc = tab.locate(X, poses[first, j])  # (n, N)
         cols = tab.reached(loc)
         Pr, Pb, nd, Hc = tab.rows(loc, cols)
@@ -133,11 +165,10 @@ def rb_information(
                 # systematic, so a stride of it is a systematic subsample: still unbiased)
                 anc, lw_par = anc[::TAIL_THIN], lw_par[:, ::TAIL_THIN]
             U = rng.random((len(anc), 3))  # common random numbers across the nodes of step j
-            z = tab.sample(loc, anc, np.broadcast_to(U, (uniq.shape[0], len(anc), 3)))
+            z = tab.sample(loc, anc, np.broadcast_to(U, (n_nodes, len(anc), 3)))
             with np.errstate(divide="ignore"):
                 lw_par = lw_par[par] + np.log(tab.lik(loc, z, nd))  # p(r | z_<=j), unnormalized
             W_par = _normalize_rows(lw_par)
-            parent_of = inv
     return np.maximum(total, 0.0)
 
 
