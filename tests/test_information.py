@@ -196,3 +196,26 @@ def test_bounded_rule_width_does_not_grow_with_the_bits():
     sc = SC.replace(quantizer={"bits": 8})
     full = SeekerModel(sc.seeker, sc.quantizer, sc.prior).tables("all")
     assert (full.Qr, full.Qb) == (256, 256)
+
+
+@pytest.mark.parametrize("joint", [False, True])
+def test_prefix_tree_is_np_unique_on_the_rows(joint):
+    """The numbered, cached prefix tree gives what np.unique on the prefix rows gives (the
+    order, a holder of each node, each candidate's node) and each node's parent."""
+    from lmswarm.planning.information import prefix_tree
+
+    rng = np.random.default_rng(3)
+    A = all_sequences(3)
+    keys = A[rng.random(len(A)) < 0.7]  # a safe subset, as candidate_plans leaves
+    if joint:  # two agents' plans side by side, as joint_optimum builds its keys
+        keys = np.concatenate([np.repeat(keys, 3, axis=0), np.tile(A[:3], (len(keys), 1))], 1)
+    levels = prefix_tree(keys)
+    assert len(levels) == keys.shape[1] and prefix_tree(keys.copy()) is levels  # cached
+    parent_of = np.zeros(len(keys), dtype=np.int64)
+    for j, (n, first, inv, par) in enumerate(levels):
+        uniq, f, i = np.unique(keys[:, : j + 1], axis=0, return_index=True, return_inverse=True)
+        assert n == len(uniq)
+        np.testing.assert_array_equal(first, f)
+        np.testing.assert_array_equal(inv, i.reshape(-1))
+        np.testing.assert_array_equal(par, parent_of[f])
+        parent_of = inv

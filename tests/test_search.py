@@ -125,3 +125,37 @@ def test_soonest_takes_the_nearer_mass_detection_the_larger():
     c_soon = plan_search(MODEL, X, W, s, A, none, 20, dyn, objective="soonest")
     assert _heading(A[c_det], s) < np.pi / 2  # right turn: east
     assert _heading(A[c_soon], s) > np.pi / 2  # left turn: west
+
+
+def test_certain_detection_gives_a_finite_log_miss_without_a_warning():
+    """FOV 180: an emitter 10 units ahead is detected for certain in float32 (pd == 1.0, where
+    a cap of 1 - 1e-12 is 1.0 again): the log-miss is the float32 cap's, finite, and the values
+    stay finite and in [0, 1], with no RuntimeWarning (the test suite turns warnings into errors
+    here)."""
+    import warnings
+
+    from lmswarm.planning.search import _log_miss
+
+    sc = Scenario().replace(seeker={"fov_deg": 180.0})
+    model = SeekerModel(sc.seeker, sc.quantizer, sc.prior)
+    X = np.array([[10.0, 0.0, 22.3], [595.0, 0.0, 22.3]])  # certain, and near the range edge
+    poses = np.array([[0.0, 0.0, 0.0], [5.0, 0.0, 0.0]])
+    pd = detection_probability(model, X[:1], poses)
+    assert pd.dtype == np.float32 and np.all(pd == 1.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        lm = _log_miss(model, X, poses)
+        v = detection_value(
+            model, X, np.full(2, 0.5), poses[:1], poses[None], np.ones((1, 2), bool)
+        )
+        vt = detection_time_value(
+            model, X, np.full(2, 0.5), poses[:1], poses[None], np.ones((1, 2), bool), 1
+        )
+    assert np.all(np.isfinite(lm))
+    cap = np.log1p(-np.nextafter(np.float32(1), np.float32(0)))
+    np.testing.assert_array_equal(lm[:, 0], cap)  # the certain detections: the cap, not -inf
+    pd_far = detection_probability(model, X[1:], poses)[:, 0]
+    assert np.all(pd_far < 1)
+    np.testing.assert_array_equal(lm[:, 1], np.log1p(-pd_far))  # the others as before
+    assert np.all(np.isfinite(v)) and np.all((v >= 0) & (v <= 1))
+    assert np.all(np.isfinite(vt)) and np.all((vt >= 0) & (vt <= 1))

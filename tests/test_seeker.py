@@ -350,3 +350,54 @@ def test_cell_rule_exact_for_few_cells_and_close_for_smooth_sums():
     rule = cell_rule(e, 6)
     assert rule[2].sum() == pytest.approx(256.0)
     check(e, rule, 0.9, (-2.0, 0.0, 0.7), 2e-3)
+
+
+def test_mean_rss_is_eq4_and_rss_range_its_inverse():
+    """mean_rss = mu log10(1 + g / alpha) (eq. 4), within rounding of the log10 form, and
+    rss_range inverts it; the seeker, quantizer and IEKF read it from the one function."""
+    from lmswarm.estimation.iekf import IEKF
+    from lmswarm.model.rss import mean_rss, rss_range
+
+    rng = np.random.default_rng(0)
+    g, alpha = rng.uniform(0, 600, 1000), rng.uniform(5, 100, 1000)
+    m = mean_rss(g, alpha, 66.8)
+    np.testing.assert_allclose(m, 66.8 * np.log10(1.0 + g / alpha), rtol=1e-14, atol=1e-13)
+    np.testing.assert_allclose(rss_range(m, alpha, 66.8), g, rtol=1e-10, atol=1e-9)
+    model, sc = make_model()[0], Scenario()
+    assert model.rss_max == mean_rss(sc.seeker.range_max, sc.prior.alpha_min, sc.seeker.mu)
+    X = np.column_stack([rng.uniform(-500, 500, (50, 2)), alpha[:50]])
+    pose = np.array([[0.0, 0.0, 0.3]])
+    m_model, _, _ = model.geometry(X, pose)
+    d = np.hypot(X[:, 0], X[:, 1])
+    expect = mean_rss(np.maximum(sc.seeker.range_max - d, 0.0), X[:, 2], sc.seeker.mu)
+    np.testing.assert_array_equal(m_model[0], expect)
+    ekf = IEKF(model, None, sc.prior, sc.dynamics.area, np.random.default_rng(1))
+    for x in X[:5]:
+        u = np.array([x[0], x[1], np.log(x[2])])
+        hr = ekf.predict(u, pose)[0]
+        dd = np.hypot(*x[:2])
+        assert hr[0] == mean_rss(max(sc.seeker.range_max - dd, 0.0), np.exp(u[2]), sc.seeker.mu)
+
+
+@pytest.mark.parametrize("bits", [4, 6])
+def test_prob_in_range_only_equals_the_dense_form_bit_for_bit(bits, monkeypatch):
+    """SeekerModel.prob computing only the pairs in range (``beyond_range = "silent"``) gives
+    the dense form's probabilities exactly, in the same memory layout (the sums over
+    measurements that follow are then the same sums)."""
+    from lmswarm.model import seeker
+
+    model, _ = make_model(bits)
+    rng = np.random.default_rng(bits)
+    for _ in range(20):
+        N, M = 200, int(rng.integers(11, 400))
+        X = np.column_stack([rng.uniform(-1000, 1000, (N, 2)), rng.uniform(5, 100, N)])
+        poses = np.column_stack([rng.uniform(-1000, 1000, (M, 2)), rng.uniform(-np.pi, np.pi, M)])
+        o = rng.integers(0, model.n_outcomes, M)
+        o[rng.random(M) < 0.8] = model.NO_DET
+        monkeypatch.setattr(seeker, "_SPARSE_MIN", 10**12)
+        dense = model.prob(X, poses, o)
+        monkeypatch.setattr(seeker, "_SPARSE_MIN", 0)
+        monkeypatch.setattr(seeker, "_SPARSE_SHARE", 1.0)
+        sparse = model.prob(X, poses, o)
+        np.testing.assert_array_equal(sparse, dense)
+        assert sparse.strides == dense.strides

@@ -45,7 +45,8 @@ import numpy as np
 
 from lmswarm.config import FilterConfig, PriorConfig
 from lmswarm.estimation.metrics import gaussian_entropy
-from lmswarm.estimation.resampling import ess_of, get_resampler
+from lmswarm.estimation.resampling import ess_of, get_resampler, normalize, systematic
+from lmswarm.model.rss import mean_rss, rss_range
 from lmswarm.model.seeker import SeekerModel
 
 _RESEED_SCALES = (1.0, 4.0, 16.0, 64.0)  # re-seeding kernels, in units of the move scale h
@@ -162,12 +163,7 @@ class ParticleFilter:
     @property
     def W(self) -> np.ndarray:
         """Normalized weights ``(N,)``."""
-        w = np.exp(self.lw - self.lw.max())
-        return w / w.sum()
-
-    @property
-    def ess(self) -> float:
-        return ess_of(self.lw)
+        return normalize(self.lw)
 
     @property
     def n_measurements(self) -> int:
@@ -192,8 +188,6 @@ class ParticleFilter:
 
     def sample(self, M: int, rng: np.random.Generator | None = None) -> np.ndarray:
         """``M`` equally weighted particles drawn from the belief (systematic), ``(M, 3)``."""
-        from lmswarm.estimation.resampling import systematic
-
         return self.X[systematic(self.W, self.rng if rng is None else rng, M)]
 
     # -- the Belief protocol (lmswarm.planning.methods.Belief)
@@ -311,7 +305,7 @@ class ParticleFilter:
         """The largest log alpha at which the anchor's band is reachable: m(0) = mu log10(1 +
         range_max / alpha) >= m_lo (eq. 4 next to the emitter)."""
         mu, R = self.model.cfg.mu, self.model.cfg.range_max
-        g = 10.0 ** (anchor[2] / mu) - 1.0
+        g = rss_range(anchor[2], 1.0, mu)  # the range per unit alpha at which m = m_lo
         return self._la[1] if g <= 0 else min(self._la[1], math.log(R / g))
 
     def _range_band(self, anchor: np.ndarray, n: int) -> np.ndarray:
@@ -322,9 +316,9 @@ class ParticleFilter:
         mu, R = self.model.cfg.mu, self.model.cfg.range_max
         la = self.rng.uniform(self._la[0], self._band_alpha(anchor), n)
         al = np.exp(la)
-        top = np.minimum(anchor[3], mu * np.log10(1.0 + R / al))
+        top = np.minimum(anchor[3], mean_rss(R, al, mu))
         m = anchor[2] + (top - anchor[2]) * self.rng.random(n)
-        d = R - al * (10.0 ** (m / mu) - 1.0)
+        d = R - rss_range(m, al, mu)
         th = self.rng.uniform(-np.pi, np.pi, n)
         return np.column_stack([anchor[0] + d * np.cos(th), anchor[1] + d * np.sin(th), la])
 
@@ -335,9 +329,9 @@ class ParticleFilter:
         la_hi = self._band_alpha(anchor)
         al = np.exp(C[:, 2])
         d = np.hypot(C[:, 0] - anchor[0], C[:, 1] - anchor[1])
-        top = np.minimum(anchor[3], mu * np.log10(1.0 + R / al))
+        top = np.minimum(anchor[3], mean_rss(R, al, mu))
         with np.errstate(divide="ignore", invalid="ignore"):
-            m = mu * np.log10(1.0 + np.maximum(R - d, 0.0) / al)
+            m = mean_rss(np.maximum(R - d, 0.0), al, mu)
             ok = (d < R) & (d > 0) & (m >= anchor[2]) & (m <= top) & (C[:, 2] <= la_hi)
             log_q = (
                 -math.log(la_hi - self._la[0])

@@ -61,6 +61,7 @@ import numpy as np
 from lmswarm.config import ConfigError, PriorConfig
 from lmswarm.estimation.metrics import gaussian_entropy
 from lmswarm.model.angles import wrap
+from lmswarm.model.rss import mean_rss
 from lmswarm.model.seeker import SeekerModel
 
 _LN10 = math.log(10.0)
@@ -300,7 +301,7 @@ class IEKF:
         ds = np.maximum(d, self.cfg.min_range)
         g = np.maximum(c.range_max - d, 0.0)  # eq. 5
         alpha = math.exp(u[2])
-        hr = k * np.log1p(g / alpha)  # eq. 4
+        hr = mean_rss(g, alpha, c.mu)  # eq. 4
         inr = d < c.range_max
         drdg = np.where(inr, k / (alpha + g), 0.0)  # d rss / d g; g = 0 flat beyond range
         Hr = np.stack([-drdg * dx / ds, -drdg * dy / ds, -k * g / (alpha + g)], axis=-1)

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from lmswarm.config import PriorConfig
+from lmswarm.estimation.resampling import normalize
 from lmswarm.model.seeker import SeekerModel
 
 REFERENCES = ("none", "grid")
@@ -65,8 +66,7 @@ def _mass_box(
 ) -> np.ndarray:
     """The box holding all but ``tail`` of the mass on each side of each axis, padded."""
     shape = (n_xy, n_xy, n_alpha)
-    w = np.exp(ll - ll.max()).reshape(shape)
-    w /= w.sum()
+    w = normalize(ll).reshape(shape)
     out = box.copy()
     for k, n in enumerate(shape):
         c = np.cumsum(w.sum(axis=tuple(j for j in range(3) if j != k)))
@@ -139,8 +139,7 @@ def grid_posterior(
     for _ in range(20):  # the last measurements may allow more zoom
         if not zoom(len(outcomes)):
             break
-    w = np.exp(ll - ll.max())
-    w /= w.sum()
+    w = normalize(ll)
     m = w @ G[:, :2]
     d = G[:, :2] - m
     return GridPosterior(m, (d * w[:, None]).T @ d, box, regrids)

@@ -12,12 +12,11 @@ representative cells, so the planner's cost does not grow with L.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from lmswarm.config import PriorConfig, QuantizerConfig, SeekerConfig
 from lmswarm.model.angles import wrap
+from lmswarm.model.rss import mean_rss
 
 
 def cell_rule(
@@ -76,7 +75,8 @@ class Quantizer:
         self.NO_DET = self.L * self.L
         self.n_outcomes = self.L * self.L + 1
         self.fov = seeker.fov
-        self.rss_max = seeker.mu * math.log10(1.0 + seeker.range_max / prior.alpha_min)
+        # the mean rss next to the strongest emitter (eq. 4 at d = 0, alpha = alpha_min)
+        self.rss_max = float(mean_rss(seeker.range_max, prior.alpha_min, seeker.mu))
         e = np.linspace(0.0, self.rss_max, self.L + 1)
         e[-1] = np.inf  # the top rss level is open-ended
         self.rss_edges = e

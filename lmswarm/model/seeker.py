@@ -23,7 +23,6 @@ delta); with the ``"bounded"`` cell rule their width does not grow with L.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import NamedTuple
@@ -34,6 +33,7 @@ from scipy.special import ndtr, ndtri, stdtr, xlogy
 from lmswarm.config import PriorConfig, QuantizerConfig, SeekerConfig
 from lmswarm.model.angles import wrap
 from lmswarm.model.quantizer import Quantizer, cell_rule
+from lmswarm.model.rss import mean_rss
 
 RULES = ("bounded", "all")
 """Cell rules of :class:`CellTables`: ``"all"`` enumerates every cell (the reference),
@@ -42,20 +42,9 @@ RULES = ("bounded", "all")
 RSS_NODES = 32  # the bounded rule sums every rss cell up to L = RSS_NODES, then
 RSS_STEP = 0.7  # ... a lattice of every g-th cell, g cells about RSS_STEP * sigma_rss wide
 BEAR_NODES = 6  # ... and every bearing cell up to L = 8, then 6 Gauss nodes, one panel
-
-_LN10 = math.log(10.0)
-
-
-def mean_rss(g, alpha, mu: float):
-    """Mean rss of eq. 4, ``mu log10(1 + g / alpha)`` with ``g = max(range_max - d, 0)`` the
-    range of eq. 5 (arrays broadcast; written ``mu log1p(g / alpha) / ln 10``, the one form
-    every caller uses)."""
-    return mu * np.log1p(g / alpha) / _LN10
-
-
-def rss_range(m, alpha, mu: float):
-    """The inverse of :func:`mean_rss` in g: ``g = alpha (10^(m / mu) - 1)`` (eqs. 4, 5)."""
-    return alpha * (10.0 ** (m / mu) - 1.0)
+# SeekerModel.prob computes only the pairs in range when there are at least _SPARSE_MIN pairs
+# and at most this share of them is in range (below, the dense form costs less)
+_SPARSE_MIN, _SPARSE_SHARE = 2048, 0.6
 
 
 def _clip(x: np.ndarray, lo, hi) -> np.ndarray:
@@ -231,6 +220,11 @@ class SeekerModel:
         """
         poses = np.atleast_2d(poses)
         o = np.asarray(outcomes, dtype=np.int64).reshape(-1)
+        if self.silent and o.size * len(X) >= _SPARSE_MIN:
+            dist = self._dist(X, poses)
+            k = np.flatnonzero(dist < self.cfg.range_max)
+            if k.size <= _SPARSE_SHARE * dist.size:
+                return self._prob_in_range(X, poses, o, dist, k)
         m, inr, delta = self.geometry(X, poses)  # (M, N)
         s = self.cfg.sigma_rss
         det = o != self.NO_DET
@@ -243,6 +237,38 @@ class SeekerModel:
         pdet = inr * pr * pb
         p = np.where(det[:, None], pdet, 1.0 - pdet)
         return _clip(p, 0.0, 1.0).T
+
+    @staticmethod
+    def _dist(X: np.ndarray, poses: np.ndarray) -> np.ndarray:
+        """Distances ``(P, N)`` from ``poses : (P, 3)`` to ``X : (N, 3)``, as :meth:`geometry`."""
+        return np.hypot(X[None, :, 0] - poses[:, None, 0], X[None, :, 1] - poses[:, None, 1])
+
+    def _prob_in_range(self, X, poses, o, dist, k) -> np.ndarray:
+        """:meth:`prob` computed only at the measurement-particle pairs in range, the flat
+        indices ``k`` into ``dist : (M, N)`` (``beyond_range = "silent"``): elsewhere a
+        detection has probability 0 and no detection 1 exactly, as the dense form gives them
+        (its in-range values are these, operation for operation)."""
+        c, N = self.cfg, len(X)
+        mi, ni = np.divmod(k, N)
+        det = o != self.NO_DET
+        p = np.empty(dist.shape)
+        p[...] = np.where(det, 0.0, 1.0)[:, None]
+        if k.size == 0:
+            return p.T
+        om = o[mi]
+        m = mean_rss(c.range_max - dist.ravel()[k], X[ni, 2], c.mu)  # eq. 4 (in range: g > 0)
+        dx, dy = X[ni, 0] - poses[mi, 0], X[ni, 1] - poses[mi, 1]
+        delta = np.arctan2(dy, dx) - poses[mi, 2]  # eq. 6, relative to heading
+        delta -= (2 * np.pi) * (delta > np.pi)
+        delta += (2 * np.pi) * (delta <= -np.pi)
+        lo, hi, blo, bhi = (e.take(om) for e in self._cells)
+        s = c.sigma_rss
+        pr = ndtr((m - lo) / s) - ndtr((m - hi) / s)  # cell mass
+        K = k.size
+        Gb = self.G(np.concatenate([bhi - delta, blo - delta]))
+        pdet = pr * (Gb[:K] - Gb[K:])
+        p.ravel()[k] = _clip(np.where(det[mi], pdet, 1.0 - pdet), 0.0, 1.0)
+        return p.T
 
     def loglik(
         self, X: np.ndarray, poses: np.ndarray, outcomes: np.ndarray, floor: float = 0.0
@@ -424,7 +450,11 @@ class CellTables:
         det = o < L * L
         a = np.where(det, o // L, 0)[:, :, None]
         b = np.where(det, o % L, 0)[:, :, None]
-        pr = self._Rf.take(loc.i[:, None, :] * L + a)  # (P, S, N)
-        pb = self._Bf.take(loc.j[:, None, :] * L + b)
+        pr = self._Rf.take((loc.i * L)[:, None, :] + a)  # (P, S, N)
+        pb = self._Bf.take((loc.j * L)[:, None, :] + b)
         nd = self.no_detection(loc) if nd is None else nd
-        return np.where(det[..., None], pr * pb, nd[:, None, :])
+        np.multiply(pr, pb, out=pr)
+        if nd.dtype != pr.dtype:
+            return np.where(det[..., None], pr, nd[:, None, :])
+        np.copyto(pr, nd[:, None, :], where=~det[..., None])  # in place of np.where
+        return pr

@@ -61,7 +61,9 @@ def _information(
     PbT = np.ascontiguousarray(Pb.transpose(0, 2, 1))
     T = (W[:, :, None, :] * PbT[:, None, :, :]).reshape(P, S * Qb, N)
     M = np.matmul(T, Pr).reshape(P, S, Qb * Pr.shape[-1])  # p(r, q) for each sample
-    mlogm = M * np.log(np.maximum(M, np.float32(1e-30)))
+    mlogm = np.maximum(M, np.float32(1e-30))
+    np.log(mlogm, out=mlogm)
+    mlogm *= M
     w = np.outer(wb, wr).ravel()
     side = np.matmul(W, np.stack([nd, Hc], axis=-1))  # (P, S, 2): p_nd, E[H(Z | R)]
     pnd = np.clip(side[..., 0], 0.0, 1.0).astype(float)
@@ -71,9 +73,10 @@ def _information(
 def _normalize_rows(lw: np.ndarray) -> np.ndarray:
     """Rows of weights from log-weights, float32 (what the products need); weights below
     1e-12 are set to 0 (as float32 their products would be slow subnormal numbers)."""
-    w = np.exp(lw - lw.max(axis=-1, keepdims=True))
-    w /= w.sum(axis=-1, keepdims=True)
-    w[w < 1e-12] = 0.0
+    w = np.subtract(lw, np.maximum.reduce(lw, axis=-1, keepdims=True))
+    np.exp(w, out=w)
+    w /= np.add.reduce(w, axis=-1, keepdims=True)
+    np.copyto(w, 0.0, where=w < 1e-12)
     return w.astype(np.float32)
 
 

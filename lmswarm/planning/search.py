@@ -65,8 +65,10 @@ def detection_probability(model: SeekerModel, X: np.ndarray, poses: np.ndarray) 
 
 def _log_miss(model: SeekerModel, X: np.ndarray, poses: np.ndarray) -> np.ndarray:
     """log P(no detection | r_n) at each pose, ``(P, N)``, the detection probability capped
-    below 1 (a certain detection would give -inf)."""
-    return np.log1p(-np.minimum(detection_probability(model, X, poses), 1 - 1e-12))
+    below 1 (a certain detection would give -inf): at the largest value below 1 of its own
+    dtype (the tables' float32, where 1 - 1e-12 rounds to 1; ``log1p(-cap)`` is then -16.6)."""
+    pd = detection_probability(model, X, poses)
+    return np.log1p(-np.minimum(pd, np.nextafter(pd.dtype.type(1), pd.dtype.type(0))))
 
 
 def _candidates_log_miss(
