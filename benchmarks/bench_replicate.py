@@ -13,9 +13,12 @@ Usage, with the base checked out beside this tree (``git worktree add ../base f3
 
     python benchmarks/bench_replicate.py --base ../base --seeds 0 1 2 3 --reps 2
 
-The base is imported through ``PYTHONPATH`` (editable-install finders of the running
-interpreter are dropped in the child, so the base's modules are the ones imported);
-``--base-python`` runs it under another interpreter instead.
+Each child runs ``python -S`` with ``PYTHONPATH`` = its tree and the interpreter's
+site-packages: without ``site`` no ``.pth`` file runs, so an editable install of either
+tree cannot hand the child its modules (it would: an editable finder serves
+``lmswarm.<subpackage>`` from the installed tree even when ``lmswarm`` itself comes from
+``PYTHONPATH``); the child checks that the simulator it runs is its tree's.
+``--base-python`` runs the base under another interpreter.
 """
 
 from __future__ import annotations
@@ -30,10 +33,6 @@ from pathlib import Path
 
 CHILD = r"""
 import os, sys, json, time
-sys.meta_path[:] = [f for f in sys.meta_path if "__editable__" not in type(f).__module__]
-for k in [k for k in sys.modules if k.startswith("lmswarm")]:
-    del sys.modules[k]
-import lmswarm
 from lmswarm.config import Scenario
 try:
     from lmswarm.sim.simulator import simulate
@@ -45,16 +44,21 @@ simulate(sc.replace(scenario={"n_steps": 2}), seed=seed)
 c0 = time.process_time()
 res = simulate(sc, seed=seed)
 cpu = time.process_time() - c0
-print(json.dumps({"cpu_s": cpu, "rmse": float(res.rmse[-1].mean()), "src": lmswarm.__file__}))
+src = sys.modules[simulate.__module__].__file__
+print(json.dumps({"cpu_s": cpu, "rmse": float(res.rmse[-1].mean()), "src": src}))
 """
+SITE = "import json, sysconfig; p = sysconfig.get_paths(); print(json.dumps([p['purelib'], p['platlib']]))"  # noqa: E501
 
 
 def run(tree: Path, python: str, seed: int) -> dict:
-    env = dict(os.environ, PYTHONPATH=str(tree.resolve()))
+    q = subprocess.run([python, "-c", SITE], capture_output=True, text=True, check=True)
+    site = json.loads(q.stdout)
+    path = os.pathsep.join([str(tree.resolve()), *dict.fromkeys(site)])
+    env = dict(os.environ, PYTHONPATH=path)
     for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         env[v] = "1"
     out = subprocess.run(
-        [python, "-c", CHILD, str(seed)],
+        [python, "-S", "-c", CHILD, str(seed)],
         env=env,
         capture_output=True,
         text=True,
@@ -64,7 +68,7 @@ def run(tree: Path, python: str, seed: int) -> dict:
     row = json.loads(out.stdout.strip().splitlines()[-1])
     src = Path(row.pop("src")).resolve()
     if tree.resolve() not in src.parents:
-        raise SystemExit(f"the child imported lmswarm from {src}, not from {tree}")
+        raise SystemExit(f"the child ran the simulator of {src}, not of {tree}")
     return row
 
 

@@ -15,15 +15,16 @@ import numpy as np
 def normalize(lw: np.ndarray) -> np.ndarray:
     """Normalized weights ``W = exp(lw) / sum exp(lw)`` of log-weights ``lw : (..., N)``, along
     the last axis; max-subtracted, so no overflow, and -inf log-weights give W = 0."""
-    w = np.exp(lw - np.max(lw, axis=-1, keepdims=True))
-    return w / w.sum(axis=-1, keepdims=True)
+    w = np.exp(lw - np.maximum.reduce(lw, axis=-1, keepdims=True))
+    return w / np.add.reduce(w, axis=-1, keepdims=True)
 
 
 def ess_of(lw: np.ndarray) -> float:
     """ESS of log-weights ``lw : (..., N)`` along the last axis (float for 1-D input)."""
-    lw = lw - np.max(lw, axis=-1, keepdims=True)
-    w = np.exp(lw)
-    out = w.sum(axis=-1) ** 2 / np.sum(w * w, axis=-1)
+    # the ufuncs' reductions directly (np.max, np.sum wrap them in Python; the filter's
+    # tempering bisection calls this 30 times a stage)
+    w = np.exp(lw - np.maximum.reduce(lw, axis=-1, keepdims=True))
+    out = np.add.reduce(w, axis=-1) ** 2 / np.add.reduce(w * w, axis=-1)
     return float(out) if np.ndim(out) == 0 else out
 
 

@@ -47,6 +47,15 @@ BEAR_NODES = 6  # ... and every bearing cell up to L = 8, then 6 Gauss nodes, on
 _SPARSE_MIN, _SPARSE_SHARE = 2048, 0.6
 
 
+def _relative_bearing(dx: np.ndarray, dy: np.ndarray, phi: np.ndarray) -> np.ndarray:
+    """True bearing of the offsets ``dx, dy`` relative to the heading ``phi`` (eq. 6), wrapped
+    to (-pi, pi] (both angles lie in (-pi, pi], so one shift wraps the difference)."""
+    delta = np.arctan2(dy, dx) - phi
+    delta -= (2 * np.pi) * (delta > np.pi)
+    delta += (2 * np.pi) * (delta <= -np.pi)
+    return delta
+
+
 def _clip(x: np.ndarray, lo, hi) -> np.ndarray:
     """``np.clip(x, lo, hi)`` as two ufunc calls (the same values; np.clip's Python wrapper
     costs more than the clip on the small arrays of the hot paths)."""
@@ -165,11 +174,22 @@ class SeekerModel:
         rng_ = np.maximum(c.range_max - dist, 0.0)  # eq. 5, max(range_max - dist, 0)
         m = mean_rss(rng_, X[None, :, 2], c.mu)  # eq. 4 mean
         inr = dist < c.range_max if self.silent else np.ones_like(dist, dtype=bool)
-        delta = np.arctan2(dy, dx) - poses[:, None, 2]  # eq. 6, relative to heading
-        # both angles lie in (-pi, pi], so one shift wraps the difference
-        delta -= (2 * np.pi) * (delta > np.pi)
-        delta += (2 * np.pi) * (delta <= -np.pi)
-        return m, inr, delta
+        return m, inr, _relative_bearing(dx, dy, poses[:, None, 2])
+
+    def in_range(self, X: np.ndarray, poses: np.ndarray):
+        """The pairs of ``poses : (P, 3)`` and particles ``X : (N, 3)`` closer than range_max:
+        flat indices ``k`` into ``(P, N)`` and their ``dist``, ``dx``, ``dy`` (``(K,)`` each,
+        the values :meth:`geometry` forms). The distance (hypot) is taken only where the
+        squared distance is below range_max^2 (1 + 1e-9), a superset of the pairs in range
+        whatever the rounding of either."""
+        dx = X[None, :, 0] - poses[:, None, 0]
+        dy = X[None, :, 1] - poses[:, None, 1]
+        R = self.cfg.range_max
+        c = np.flatnonzero(dx * dx + dy * dy < (R * R) * (1.0 + 1e-9))
+        dx, dy = dx.ravel().take(c), dy.ravel().take(c)
+        dist = np.hypot(dx, dy)
+        ok = np.flatnonzero(dist < R)
+        return c.take(ok), dist.take(ok), dx.take(ok), dy.take(ok)
 
     # -- sampling ------------------------------------------------------------------------
     def sample(self, rng: np.random.Generator, pose: np.ndarray, r: np.ndarray) -> Measurement:
@@ -221,10 +241,9 @@ class SeekerModel:
         poses = np.atleast_2d(poses)
         o = np.asarray(outcomes, dtype=np.int64).reshape(-1)
         if self.silent and o.size * len(X) >= _SPARSE_MIN:
-            dist = self._dist(X, poses)
-            k = np.flatnonzero(dist < self.cfg.range_max)
-            if k.size <= _SPARSE_SHARE * dist.size:
-                return self._prob_in_range(X, poses, o, dist, k)
+            near = self.in_range(X, poses)
+            if near[0].size <= _SPARSE_SHARE * o.size * len(X):
+                return self._prob_in_range(X, poses, o, *near)
         m, inr, delta = self.geometry(X, poses)  # (M, N)
         s = self.cfg.sigma_rss
         det = o != self.NO_DET
@@ -238,36 +257,28 @@ class SeekerModel:
         p = np.where(det[:, None], pdet, 1.0 - pdet)
         return _clip(p, 0.0, 1.0).T
 
-    @staticmethod
-    def _dist(X: np.ndarray, poses: np.ndarray) -> np.ndarray:
-        """Distances ``(P, N)`` from ``poses : (P, 3)`` to ``X : (N, 3)``, as :meth:`geometry`."""
-        return np.hypot(X[None, :, 0] - poses[:, None, 0], X[None, :, 1] - poses[:, None, 1])
-
-    def _prob_in_range(self, X, poses, o, dist, k) -> np.ndarray:
-        """:meth:`prob` computed only at the measurement-particle pairs in range, the flat
-        indices ``k`` into ``dist : (M, N)`` (``beyond_range = "silent"``): elsewhere a
-        detection has probability 0 and no detection 1 exactly, as the dense form gives them
-        (its in-range values are these, operation for operation)."""
+    def _prob_in_range(self, X, poses, o, k, dist, dx, dy) -> np.ndarray:
+        """:meth:`prob` computed only at the measurement-particle pairs in range
+        (:meth:`in_range`, ``beyond_range = "silent"``): elsewhere a detection has probability
+        0 and no detection 1 exactly, as the dense form gives them (its in-range values are
+        these, operation for operation)."""
         c, N = self.cfg, len(X)
-        mi, ni = np.divmod(k, N)
         det = o != self.NO_DET
-        p = np.empty(dist.shape)
+        p = np.empty((len(o), N))
         p[...] = np.where(det, 0.0, 1.0)[:, None]
         if k.size == 0:
             return p.T
-        om = o[mi]
-        m = mean_rss(c.range_max - dist.ravel()[k], X[ni, 2], c.mu)  # eq. 4 (in range: g > 0)
-        dx, dy = X[ni, 0] - poses[mi, 0], X[ni, 1] - poses[mi, 1]
-        delta = np.arctan2(dy, dx) - poses[mi, 2]  # eq. 6, relative to heading
-        delta -= (2 * np.pi) * (delta > np.pi)
-        delta += (2 * np.pi) * (delta <= -np.pi)
+        mi, ni = np.divmod(k, N)
+        om = o.take(mi)
+        m = mean_rss(c.range_max - dist, X[ni, 2], c.mu)  # eq. 4 (in range: g > 0)
+        delta = _relative_bearing(dx, dy, poses[mi, 2])  # eq. 6
         lo, hi, blo, bhi = (e.take(om) for e in self._cells)
         s = c.sigma_rss
         pr = ndtr((m - lo) / s) - ndtr((m - hi) / s)  # cell mass
         K = k.size
         Gb = self.G(np.concatenate([bhi - delta, blo - delta]))
         pdet = pr * (Gb[:K] - Gb[K:])
-        p.ravel()[k] = _clip(np.where(det[mi], pdet, 1.0 - pdet), 0.0, 1.0)
+        p.ravel()[k] = _clip(np.where(det.take(mi), pdet, 1.0 - pdet), 0.0, 1.0)
         return p.T
 
     def loglik(
@@ -283,7 +294,8 @@ class SeekerModel:
 
 class Located(NamedTuple):
     """Where particles fall in the tables of :class:`CellTables`: rows ``i`` over m (the
-    zero row for particles out of range) and ``j`` over delta, ``(P, N)`` each."""
+    zero row for particles out of range) and ``j`` over delta (any row where ``i`` is the zero
+    row: nothing read there depends on it), ``(P, N)`` each."""
 
     i: np.ndarray
     j: np.ndarray
@@ -381,8 +393,25 @@ class CellTables:
         self._zero = self.R.shape[0] - 1  # the row of zeros
 
     def locate(self, X: np.ndarray, poses: np.ndarray) -> Located:
-        """Table rows of particles ``X : (N, 3)`` seen from ``poses : (P, 3)``."""
-        m, inr, delta = self.model.geometry(X, np.atleast_2d(poses))
+        """Table rows of particles ``X : (N, 3)`` seen from ``poses : (P, 3)``.
+
+        A particle out of range (``beyond_range = "silent"``) reads the zero row of m, where
+        every quantity is 0 (or 1: no detection) whatever delta, so its ``j`` is left 0 when
+        most pairs are out of range and only the pairs in range are computed."""
+        poses = np.atleast_2d(poses)
+        model = self.model
+        if model.silent and poses.shape[0] * len(X) >= _SPARSE_MIN:
+            k, dist, dx, dy = model.in_range(X, poses)
+            if k.size <= _SPARSE_SHARE * poses.shape[0] * len(X):
+                pi, ni = np.divmod(k, len(X))
+                i = np.full(poses.shape[0] * len(X), self._zero, dtype=np.int64)
+                j = np.zeros(i.size, dtype=np.int64)
+                m = mean_rss(model.cfg.range_max - dist, X[ni, 2], model.cfg.mu)  # eq. 4
+                i[k] = np.minimum((m * self._inv_hm + 0.5).astype(np.int64), self._zero - 1)
+                delta = _relative_bearing(dx, dy, poses[pi, 2])  # eq. 6
+                j[k] = ((delta + np.pi) * self._inv_hd + 0.5).astype(np.int64)
+                return Located(i.reshape(poses.shape[0], -1), j.reshape(poses.shape[0], -1))
+        m, inr, delta = model.geometry(X, poses)
         i = np.minimum((m * self._inv_hm + 0.5).astype(np.int64), self._zero - 1)
         if self.model.silent:
             np.copyto(i, self._zero, where=~inr)
