@@ -444,3 +444,32 @@ def test_locate_in_range_only_reads_what_the_dense_form_reads(monkeypatch):
     cols = tab.reached(dense)
     info = [_information(W, *r, tab.wr[cols], tab.wb) for r in (rows_d, rows_s)]
     np.testing.assert_array_equal(info[0], info[1])
+
+
+@pytest.mark.parametrize("bits, fov_deg", [(4, 60.0), (8, 30.0), (1, 180.0)])
+def test_cell_tables_sample_reads_its_rows_tables_bit_for_bit(bits, fov_deg):
+    """CellTables.sample reads m, P(rss < 0 | m), delta and the view's G(-+fov - delta) from
+    per-row tables: the same draws as forming them from the rows at each call (eqs. 4-8, 20)."""
+    from scipy.special import ndtr, ndtri
+
+    from lmswarm.model.seeker import Located
+
+    model, _ = make_model(bits, fov_deg)
+    tab = model.tables()
+    rng = np.random.default_rng(bits)
+    loc = Located(
+        rng.integers(0, tab._zero + 1, (27, 200)), rng.integers(0, tab.BX.shape[0], (27, 200))
+    )
+    anc, U = rng.integers(0, 200, 16), rng.random((27, 16, 3))
+    a_loc = loc.take((slice(None), anc))
+    det = U[..., 0] < 1.0 - tab.no_detection(a_loc)
+    m = np.minimum(a_loc.i, tab._zero - 1) / tab._inv_hm
+    delta = a_loc.j / tab._inv_hd - np.pi
+    s, L = model.cfg.sigma_rss, model.L
+    lo = ndtr(-m / s)
+    rss = m + s * ndtri(np.minimum(lo + U[..., 1] * (1.0 - lo), 1.0))
+    a = np.clip(rss * (L / model.rss_max), 0, L - 1).astype(np.int64)
+    G0, G1 = model.G(-model.fov - delta), model.G(model.fov - delta)
+    w = model.G_inverse(G0 + U[..., 2] * (G1 - G0))
+    b = np.clip((delta + w + model.fov) * (L / (2 * model.fov)), 0, L - 1).astype(np.int64)
+    np.testing.assert_array_equal(tab.sample(loc, anc, U), np.where(det, a * L + b, L * L))

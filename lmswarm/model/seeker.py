@@ -391,6 +391,13 @@ class CellTables:
         self._inv_hm, self._inv_hd = 1.0 / hm, nd / (2 * np.pi)
         self.Qr, self.Qb = self.wr.size, self.wb.size
         self._zero = self.R.shape[0] - 1  # the row of zeros
+        # what :meth:`sample` reads of each row: m (the zero row reads the last one's),
+        # P(rss < 0 | m), and delta with the view's edges' noise CDF G(-+phi_fov - delta)
+        self._m_row = np.minimum(np.arange(self._zero + 1), self._zero - 1) / self._inv_hm
+        self._lo_row = ndtr(-self._m_row / c.sigma_rss)
+        delta = np.arange(self.BX.shape[0]) / self._inv_hd - np.pi
+        G0, G1 = model.G(np.stack([-model.fov - delta, model.fov - delta]))
+        self._delta_row = (delta, G0, G1)
 
     def locate(self, X: np.ndarray, poses: np.ndarray) -> Located:
         """Table rows of particles ``X : (N, 3)`` seen from ``poses : (P, 3)``.
@@ -458,14 +465,11 @@ class CellTables:
         model, L = self.model, self.L
         a_loc = loc.take((slice(None), anc))
         det = U[..., 0] < 1.0 - self.no_detection(a_loc)
-        m = np.minimum(a_loc.i, self._zero - 1) / self._inv_hm  # the rows' m and delta
-        delta = a_loc.j / self._inv_hd - np.pi
+        m, lo = self._m_row.take(a_loc.i), self._lo_row.take(a_loc.i)  # the rows' m, delta
+        delta, G0, G1 = (T.take(a_loc.j) for T in self._delta_row)
         s = model.cfg.sigma_rss
-        lo = ndtr(-m / s)  # P(rss < 0 | m)
         rss = m + s * ndtri(np.minimum(lo + U[..., 1] * (1.0 - lo), 1.0))  # eq. 4, rss >= 0
         a = _clip(rss * (L / model.rss_max), 0, L - 1).astype(np.int64)  # eq. 20
-        G01 = model.G(np.stack([-model.fov - delta, model.fov - delta]))
-        G0, G1 = G01[0], G01[1]
         w = model.G_inverse(G0 + U[..., 2] * (G1 - G0))  # eq. 7, in view
         b = _clip((delta + w + model.fov) * (L / (2 * model.fov)), 0, L - 1).astype(np.int64)
         return np.where(det, a * L + b, L * L)

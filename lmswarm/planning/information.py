@@ -65,7 +65,9 @@ def _information(
     np.log(mlogm, out=mlogm)
     mlogm *= M
     w = np.outer(wb, wr).ravel()
-    side = np.matmul(W, np.stack([nd, Hc], axis=-1))  # (P, S, 2): p_nd, E[H(Z | R)]
+    NH = np.empty((*nd.shape, 2), dtype=np.result_type(nd, Hc))  # np.stack([nd, Hc], -1)
+    NH[..., 0], NH[..., 1] = nd, Hc
+    side = np.matmul(W, NH)  # (P, S, 2): p_nd, E[H(Z | R)]
     pnd = np.clip(side[..., 0], 0.0, 1.0).astype(float)
     return -(np.matmul(mlogm, w).astype(float) + xlogy(pnd, pnd)) - side[..., 1]
 
