@@ -350,3 +350,126 @@ def test_cell_rule_exact_for_few_cells_and_close_for_smooth_sums():
     rule = cell_rule(e, 6)
     assert rule[2].sum() == pytest.approx(256.0)
     check(e, rule, 0.9, (-2.0, 0.0, 0.7), 2e-3)
+
+
+def test_mean_rss_is_eq4_and_rss_range_its_inverse():
+    """mean_rss = mu log10(1 + g / alpha) (eq. 4), within rounding of the log10 form, and
+    rss_range inverts it; the seeker, quantizer and IEKF read it from the one function."""
+    from lmswarm.estimation.iekf import IEKF
+    from lmswarm.model.rss import mean_rss, rss_range
+
+    rng = np.random.default_rng(0)
+    g, alpha = rng.uniform(0, 600, 1000), rng.uniform(5, 100, 1000)
+    m = mean_rss(g, alpha, 66.8)
+    np.testing.assert_allclose(m, 66.8 * np.log10(1.0 + g / alpha), rtol=1e-14, atol=1e-13)
+    np.testing.assert_allclose(rss_range(m, alpha, 66.8), g, rtol=1e-10, atol=1e-9)
+    model, sc = make_model()[0], Scenario()
+    assert model.rss_max == mean_rss(sc.seeker.range_max, sc.prior.alpha_min, sc.seeker.mu)
+    X = np.column_stack([rng.uniform(-500, 500, (50, 2)), alpha[:50]])
+    pose = np.array([[0.0, 0.0, 0.3]])
+    m_model, _, _ = model.geometry(X, pose)
+    d = np.hypot(X[:, 0], X[:, 1])
+    expect = mean_rss(np.maximum(sc.seeker.range_max - d, 0.0), X[:, 2], sc.seeker.mu)
+    np.testing.assert_array_equal(m_model[0], expect)
+    ekf = IEKF(model, None, sc.prior, sc.dynamics.area, np.random.default_rng(1))
+    for x in X[:5]:
+        u = np.array([x[0], x[1], np.log(x[2])])
+        hr = ekf.predict(u, pose)[0]
+        dd = np.hypot(*x[:2])
+        assert hr[0] == mean_rss(max(sc.seeker.range_max - dd, 0.0), np.exp(u[2]), sc.seeker.mu)
+
+
+@pytest.mark.parametrize("bits", [4, 6])
+def test_prob_in_range_only_equals_the_dense_form_bit_for_bit(bits, monkeypatch):
+    """SeekerModel.prob computing only the pairs in range (``beyond_range = "silent"``) gives
+    the dense form's probabilities exactly, in the same memory layout (the sums over
+    measurements that follow are then the same sums)."""
+    from lmswarm.model import seeker
+
+    model, _ = make_model(bits)
+    rng = np.random.default_rng(bits)
+    for _ in range(20):
+        N, M = 200, int(rng.integers(11, 400))
+        X = np.column_stack([rng.uniform(-1000, 1000, (N, 2)), rng.uniform(5, 100, N)])
+        poses = np.column_stack([rng.uniform(-1000, 1000, (M, 2)), rng.uniform(-np.pi, np.pi, M)])
+        o = rng.integers(0, model.n_outcomes, M)
+        o[rng.random(M) < 0.8] = model.NO_DET
+        monkeypatch.setattr(seeker, "_SPARSE_MIN", 10**12)
+        dense = model.prob(X, poses, o)
+        monkeypatch.setattr(seeker, "_SPARSE_MIN", 0)
+        monkeypatch.setattr(seeker, "_SPARSE_SHARE", 1.0)
+        sparse = model.prob(X, poses, o)
+        np.testing.assert_array_equal(sparse, dense)
+        assert sparse.strides == dense.strides
+
+
+def test_locate_in_range_only_reads_what_the_dense_form_reads(monkeypatch):
+    """CellTables.locate computing only the pairs in range: the same rows i everywhere, the
+    same j where i is not the zero row, and so the same rows, likelihoods, no-detection
+    probabilities and draws, bit for bit."""
+    from lmswarm.model import seeker
+
+    model, _ = make_model()
+    tab = model.tables()
+    rng = np.random.default_rng(7)
+    X = np.column_stack([rng.uniform(-1000, 1000, (200, 2)), rng.uniform(5, 100, 200)])
+    poses = np.column_stack([rng.uniform(-1000, 1000, (27, 2)), rng.uniform(-np.pi, np.pi, 27)])
+    anc, U = rng.integers(0, 200, 16), rng.random((27, 16, 3))
+    out = []
+    for sparse in (False, True):
+        monkeypatch.setattr(seeker, "_SPARSE_MIN", 0 if sparse else 10**12)
+        monkeypatch.setattr(seeker, "_SPARSE_SHARE", 1.0)
+        loc = tab.locate(X, poses)
+        z = tab.sample(loc, anc, U)
+        out.append(
+            (loc, tab.rows(loc, tab.reached(loc)), tab.no_detection(loc), z, tab.lik(loc, z))
+        )
+    (dense, *rest_d), (sparse, *rest_s) = out
+    np.testing.assert_array_equal(sparse.i, dense.i)
+    inr = dense.i < tab._zero
+    assert 0 < inr.mean() < 0.6
+    np.testing.assert_array_equal(sparse.j[inr], dense.j[inr])
+    (rows_d, nd_d, z_d, lik_d), (rows_s, nd_s, z_s, lik_s) = rest_d, rest_s
+    np.testing.assert_array_equal(rows_s[1][inr], rows_d[1][inr])  # Pb, read only in range
+    for x, y in zip(
+        (rows_d[0], *rows_d[2:], nd_d, z_d, lik_d),
+        (rows_s[0], *rows_s[2:], nd_s, z_s, lik_s),
+        strict=True,
+    ):
+        np.testing.assert_array_equal(x, y)
+    # and the planner's information from them: the out-of-range Pb rows meet zero Pr rows
+    from lmswarm.planning.information import _information
+
+    W = rng.random((27, 16, 200)).astype(np.float32)
+    cols = tab.reached(dense)
+    info = [_information(W, *r, tab.wr[cols], tab.wb) for r in (rows_d, rows_s)]
+    np.testing.assert_array_equal(info[0], info[1])
+
+
+@pytest.mark.parametrize("bits, fov_deg", [(4, 60.0), (8, 30.0), (1, 180.0)])
+def test_cell_tables_sample_reads_its_rows_tables_bit_for_bit(bits, fov_deg):
+    """CellTables.sample reads m, P(rss < 0 | m), delta and the view's G(-+fov - delta) from
+    per-row tables: the same draws as forming them from the rows at each call (eqs. 4-8, 20)."""
+    from scipy.special import ndtr, ndtri
+
+    from lmswarm.model.seeker import Located
+
+    model, _ = make_model(bits, fov_deg)
+    tab = model.tables()
+    rng = np.random.default_rng(bits)
+    loc = Located(
+        rng.integers(0, tab._zero + 1, (27, 200)), rng.integers(0, tab.BX.shape[0], (27, 200))
+    )
+    anc, U = rng.integers(0, 200, 16), rng.random((27, 16, 3))
+    a_loc = loc.take((slice(None), anc))
+    det = U[..., 0] < 1.0 - tab.no_detection(a_loc)
+    m = np.minimum(a_loc.i, tab._zero - 1) / tab._inv_hm
+    delta = a_loc.j / tab._inv_hd - np.pi
+    s, L = model.cfg.sigma_rss, model.L
+    lo = ndtr(-m / s)
+    rss = m + s * ndtri(np.minimum(lo + U[..., 1] * (1.0 - lo), 1.0))
+    a = np.clip(rss * (L / model.rss_max), 0, L - 1).astype(np.int64)
+    G0, G1 = model.G(-model.fov - delta), model.G(model.fov - delta)
+    w = model.G_inverse(G0 + U[..., 2] * (G1 - G0))
+    b = np.clip((delta + w + model.fov) * (L / (2 * model.fov)), 0, L - 1).astype(np.int64)
+    np.testing.assert_array_equal(tab.sample(loc, anc, U), np.where(det, a * L + b, L * L))
