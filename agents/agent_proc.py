@@ -43,6 +43,7 @@ import zenoh
 from agents import protocol as P
 from agents import stop
 from agents.catchup import Gaps
+from agents.wire import WireCounter
 from lmswarm.agent import AgentCore
 from lmswarm.codec import FutureTick, PacketError, StaleTick, peek
 from lmswarm.config import Scenario
@@ -55,6 +56,10 @@ STALE_TICKS = 8  # Psi packets more than this many ticks before the world's are 
 FUTURE_TICKS = 2  # ... and more than this many after it
 SEEKER_TIMEOUT_S = 2.0  # a tick's measurement not answered by then is missed (counted)
 CATCHUP_REPLY_S = 5.0  # how long one catch-up query accepts replies
+# a partition cuts this agent off from the world: its token goes and comes back when the link
+# heals, so the agent waits this long (or --connect-timeout if longer) before it gives up
+WORLD_GRACE_S = 30.0
+DROP = zenoh.CongestionControl.DROP  # puts and queries never wait on a link
 
 
 class _Refused(Exception):
@@ -82,8 +87,18 @@ class AgentProcess:
         netem_cfg: NetemConfig,
         key: bytes | None = None,
         run: int = 0,
+        radio: zenoh.Session | None = None,
+        wire: WireCounter | None = None,
     ):
         self.s, self.sc, self.id, self.swarm, self.key = session, sc, agent_id, swarm, key
+        # the radio plane (Psi packets and their catch-up) on a session of its own, or on the
+        # control plane's (the harness: ticks, seeker, reports, liveliness)
+        self.r = radio if radio is not None else session
+        self.split = radio is not None
+        self.wire = wire
+        # what this agent puts on each plane, as the application counts it: messages, bytes
+        self.sent_app = {p: [0, 0] for p in ("radio", "control")}
+        self.psi_bytes = 0
         s0 = World(sc, seed, run).initial_states()
         self.n = n_agents
         self.core = AgentCore(
@@ -100,6 +115,7 @@ class AgentProcess:
         self._z_cache: dict[int, bytes] = {}  # prefetched seeker answers by tick
         self.arrived: set[tuple[int, int]] = set()  # authentic (sender, tick) slots taken
         self.k_world = -1  # the world's latest authentic tick
+        self.k_mine = False  # ... and whether this agent was in its order
         self.counts = dict.fromkeys(
             ("rejected", "foreign", "replayed", "future", "stale", "skipped_ticks"), 0
         )
@@ -120,16 +136,21 @@ class AgentProcess:
         self.world_gone_at: float | None = None  # when the world's token went (it may return)
         self.grace_s = 10.0  # how long the world may be gone before this agent gives up
         self.t0 = time.monotonic()
-        self.pub = session.declare_publisher(
+        # Psi on the air: best effort, dropped on congestion, sent at once (no batching)
+        self.pub = self.r.declare_publisher(
             P.key(swarm, "psi", agent_id),
-            congestion_control=zenoh.CongestionControl.DROP,
+            congestion_control=DROP,
             priority=zenoh.Priority.DATA_HIGH,
             express=True,
+            reliability=zenoh.Reliability.BEST_EFFORT,
         )
-        self.rep = session.declare_publisher(P.key(swarm, "report", agent_id))
+        self.rep = session.declare_publisher(
+            P.key(swarm, "report", agent_id), congestion_control=DROP
+        )
         self.peers: set[int] = set()
+        self.radio_peers: set[int] = set()  # peers whose radio token this agent sees
         self.subs = [
-            session.declare_subscriber(P.key(swarm, "psi", "*"), self._on_psi),
+            self.r.declare_subscriber(P.key(swarm, "psi", "*"), self._on_psi),
             session.declare_subscriber(P.key(swarm, "tick"), self._on_tick),
             session.liveliness().declare_subscriber(
                 P.key(swarm, "alive", "agent", "*"), self._on_alive, history=True
@@ -138,10 +159,18 @@ class AgentProcess:
                 P.key(swarm, "alive", "world"), self._on_world, history=True
             ),
         ]
-        self.history = session.declare_queryable(
-            P.key(swarm, "history", agent_id), self._on_history
-        )
+        self.history = self.r.declare_queryable(P.key(swarm, "history", agent_id), self._on_history)
         self.token = session.liveliness().declare_token(P.key(swarm, "alive", "agent", agent_id))
+        self.radio_token = None
+        if self.split:  # who is on the air: the start waits until every peer is
+            self.radio_token = self.r.liveliness().declare_token(
+                P.key(swarm, "alive", "radio", agent_id)
+            )
+            self.subs.append(
+                self.r.liveliness().declare_subscriber(
+                    P.key(swarm, "alive", "radio", "*"), self._on_radio_alive, history=True
+                )
+            )
 
     # Zenoh callbacks: never block, never raise; hand over to the main loop
     def _on_psi(self, sample: zenoh.Sample) -> None:
@@ -182,6 +211,18 @@ class AgentProcess:
             else:
                 self.peers.add(j)
 
+    def _on_radio_alive(self, sample: zenoh.Sample) -> None:
+        j = P.agent_id_from_key(str(sample.key_expr), self.n)
+        if j is not None and j != self.id:
+            if sample.kind == zenoh.SampleKind.DELETE:
+                self.radio_peers.discard(j)
+            else:
+                self.radio_peers.add(j)
+
+    def _seen_peers(self) -> int:
+        """Peers this agent sees on both planes (the world starts when all see all)."""
+        return len(self.peers & self.radio_peers) if self.split else len(self.peers)
+
     def _on_world(self, sample: zenoh.Sample) -> None:
         if sample.kind == zenoh.SampleKind.DELETE:
             if self.world_seen:
@@ -217,7 +258,7 @@ class AgentProcess:
         payload = self.seal.seal(ke, P.Join(challenge), nonce=b"")
         end = time.monotonic() + timeout
         while time.monotonic() < end:
-            for reply in self.s.get(ke, payload=payload, timeout=1.0):
+            for reply in self.s.get(ke, payload=payload, timeout=1.0, congestion_control=DROP):
                 if reply.ok is None:
                     continue
                 try:
@@ -292,10 +333,13 @@ class AgentProcess:
         except P.MessageError:
             self.drops.add("tick")
             return None
-        if m.nonce != self.nonce or m.k <= self.k_world:
+        # newer: a later tick, or the same tick again with this agent put in its order (the
+        # world's last tick waits for an agent back from a partition and publishes it again)
+        mine = self.id in m.order
+        if m.nonce != self.nonce or (m.k, mine) <= (self.k_world, self.k_mine):
             self.drops.add("tick")  # another run's, or a replay of this run's
             return None
-        self.k_world = m.k
+        self.k_world, self.k_mine = m.k, mine
         return m
 
     def _handle(self, item) -> P.Tick | None:
@@ -348,7 +392,7 @@ class AgentProcess:
 
     # -- main loop -----------------------------------------------------------------------------
     def run(self, connect_timeout: float = 10.0, endpoints: Sequence[str] = ()) -> int:
-        self.grace_s = connect_timeout
+        self.grace_s = max(connect_timeout, WORLD_GRACE_S)
         self._wait_world(connect_timeout, endpoints)
         self._join(connect_timeout)
         pending: P.Tick | None = None
@@ -367,8 +411,8 @@ class AgentProcess:
                 except queue.Empty:
                     item = None
                 if not started and time.monotonic() >= next_hello:
-                    hello = P.Hello(self.id, len(self.peers))  # how many peers this agent sees
-                    self.rep.put(self.seal.seal(P.key(self.swarm, "report", self.id), hello))
+                    hello = P.Hello(self.id, self._seen_peers())  # how many peers it sees
+                    self._put_control(hello)
                     next_hello = time.monotonic() + 0.1
                 if item is None or (pending := self._handle(item)) is None:
                     continue
@@ -404,6 +448,7 @@ class AgentProcess:
             on_reply,
             payload=self._query_payload(k),
             timeout=SEEKER_TIMEOUT_S,
+            congestion_control=DROP,
         )
 
     def _reading(self, k: int, data: bytes | None) -> Measurement | None:
@@ -435,6 +480,7 @@ class AgentProcess:
                 P.key(self.swarm, "seeker", self.id),
                 payload=self._query_payload(k),
                 timeout=min(left, 0.5),
+                congestion_control=DROP,
             ):
                 if reply.ok is not None and z is None:
                     z = self._reading(k, reply.ok.payload.to_bytes())
@@ -497,6 +543,7 @@ class AgentProcess:
             "rejected": c["rejected"] + self.pre["rejected"] + core.rejected,  # + after netem
             "dropped_tick": self.drops.counts.get("tick", 0),
             "dropped_seeker": self.drops.counts.get("seeker", 0),
+            **self.plane_counters(),
         }
         X, W = (core.belief.particles() if k == K else None) or (None, None)  # None: no cloud
         rep = P.Report(
@@ -518,19 +565,44 @@ class AgentProcess:
             particles=b"" if X is None else np.asarray(X, np.float64).tobytes(),
             weights=b"" if W is None else np.asarray(W, np.float64).tobytes(),
         )
-        self.rep.put(self.seal.seal(P.key(self.swarm, "report", self.id), rep))
+        self._put_control(rep)
+
+    def _put_control(self, m) -> None:
+        """A sealed Hello, Report or Back on this agent's report key (counted)."""
+        data = self.seal.seal(P.key(self.swarm, "report", self.id), m)
+        self._count("control", len(data))
+        self.rep.put(data)
+
+    def _count(self, plane: str, nbytes: int) -> None:
+        c = self.sent_app[plane]
+        c[0] += 1
+        c[1] += nbytes
+
+    def plane_counters(self) -> dict[str, int]:
+        """``app_<plane>_messages`` / ``_bytes`` (what this agent sent, as it counts it),
+        ``psi_bytes`` (its Psi payload) and, for TCP planes, ``wire_<plane>_bytes_sent``,
+        ``_bytes_received`` and ``_segments_sent`` (the kernel's, :mod:`agents.wire`)."""
+        out = {"psi_bytes": self.psi_bytes}
+        for plane, (msgs, nbytes) in self.sent_app.items():
+            out[f"app_{plane}_messages"], out[f"app_{plane}_bytes"] = msgs, nbytes
+        if self.wire is not None:
+            for plane, c in self.wire.sample().items():
+                for name, v in c.items():
+                    out[f"wire_{plane}_{name}"] = v
+        return out
 
     def _back(self, k: int) -> None:
         """Tell the world, authenticated, that this agent is up and saw tick k without itself
         in the order (its liveliness token alone does not bring it back)."""
-        back = P.Back(self.id, k)
-        self.rep.put(self.seal.seal(P.key(self.swarm, "report", self.id), back))
+        self._put_control(P.Back(self.id, k))
 
     # -- catch-up: each agent serves its own recent packets; a rejoined agent asks for them ---
     def _send(self, k: int, data: bytes) -> None:
         """Publish this tick's packet and keep it for catch-up queries (the last
         CATCHUP_TICKS ticks)."""
         self.pub.put(data)
+        self._count("radio", len(data))
+        self.psi_bytes += len(data)
         with self._sent_lock:
             self.sent[k] = data
             self.sent.pop(k - P.CATCHUP_TICKS, None)
@@ -547,7 +619,9 @@ class AgentProcess:
                 kept = [self.sent[t] for t in sorted(self.sent) if m.k_from <= t <= m.k_to]
             mine = P.key(self.swarm, "history", self.id)
             for packet in kept[: P.CATCHUP_TICKS]:
-                query.reply(mine, packet)
+                query.reply(mine, packet)  # blocking, bounded by wait_before_close: with
+                # DROP a burst of replies lost some on an idle loopback link
+                self._count("radio", len(packet))  # (a Zenoh thread: counts may lag)
         except Exception:  # a query that cannot be answered is dropped, never a crash
             self.drops.add("history")
 
@@ -580,12 +654,14 @@ class AgentProcess:
                     ("history", 0.0, str(reply.ok.key_expr), reply.ok.payload.to_bytes())
                 )
 
-        self.s.get(
+        self._count("radio", 0)
+        self.r.get(
             ke,
             zenoh.handlers.Callback(on_reply, lambda: self.inbox.put(("asked", 0.0, ke, b""))),
             payload=self.seal.seal(ke, P.Catchup(self.id, k_from, k_to)),
             timeout=CATCHUP_REPLY_S,
             consolidation=zenoh.ConsolidationMode.NONE,  # every reply, not one per key
+            congestion_control=DROP,
         )
 
     def _caught_up(self, ke: str, data: bytes) -> None:
@@ -618,7 +694,9 @@ class AgentProcess:
         self.gaps.ended(P.agent_id_from_key(ke, self.n), time.monotonic())
 
     def close(self) -> None:
-        for d in (self.token, self.history, *self.subs):
+        for d in (self.token, self.radio_token, self.history, *self.subs):
+            if d is None:
+                continue
             with contextlib.suppress(Exception):
                 d.undeclare()
 
@@ -634,8 +712,11 @@ def main(
     key: bytes | None = None,
     connect_timeout: float = 10.0,
     endpoints: Sequence[str] = (),
+    radio_conf: zenoh.Config | None = None,
+    wire: WireCounter | None = None,
 ) -> int:
-    """Run agent ``agent_id`` to the world's stop tick; returns the exit code."""
+    """Run agent ``agent_id`` to the world's stop tick; returns the exit code. ``radio_conf``
+    opens the radio plane's session of its own (else it shares ``conf``'s)."""
     name = f"lmswarm agent {agent_id}"
     try:
         session = zenoh.open(conf)
@@ -643,8 +724,18 @@ def main(
         msg = str(e).split(" at /")[0]
         print(f"{name}: cannot open the Zenoh session: {msg}", file=sys.stderr)
         return 2
-    with session:
-        proc = AgentProcess(session, sc, seed, agent_id, n_agents, swarm, netem_cfg, key)
+    with session, contextlib.ExitStack() as stack:
+        radio = None
+        if radio_conf is not None:
+            try:
+                radio = stack.enter_context(zenoh.open(radio_conf))
+            except zenoh.ZError as e:
+                msg = str(e).split(" at /")[0]
+                print(f"{name}: cannot open the radio plane's session: {msg}", file=sys.stderr)
+                return 2
+        proc = AgentProcess(
+            session, sc, seed, agent_id, n_agents, swarm, netem_cfg, key, radio=radio, wire=wire
+        )
         try:
             return proc.run(connect_timeout, endpoints)
         except KeyboardInterrupt:

@@ -49,20 +49,41 @@ def free_ports(n: int) -> list[int]:
 
 @dataclass(frozen=True, slots=True)
 class Wiring:
-    """The world's endpoint and each agent's; agent i connects to the world and agents < i."""
+    """The world's endpoint and each agent's; agent i connects to the world and agents < i.
+    ``radio``: each agent's radio plane endpoint (agent i connects to agents < i), one
+    multicast group for all when ``multicast``, none when the radio plane is shared."""
 
     world: str
     agents: tuple[str, ...]
+    radio: tuple[str, ...] = ()
+    multicast: bool = False
 
     def connect(self, i: int) -> list[str]:
         return [self.world, *self.agents[:i]]
 
+    def radio_flags(self, i: int) -> list[str]:
+        """Agent i's ``--radio-listen`` / ``--radio-connect`` flags."""
+        if not self.radio:
+            return []
+        if self.multicast:
+            return ["--radio-listen", self.radio[0]]
+        conn = [a for e in self.radio[:i] for a in ("--radio-connect", e)]
+        return ["--radio-listen", self.radio[i], *conn]
 
-def loopback(n: int, scheme: str = "tcp") -> Wiring:
-    """Endpoints on 127.0.0.1 (``scheme`` ``tls`` for the hardened profile)."""
-    ports = free_ports(n + 1)
-    eps = [f"{scheme}/127.0.0.1:{p}" for p in ports]
-    return Wiring(eps[0], tuple(eps[1:]))
+
+def loopback(n: int, scheme: str = "tcp", radio: str = "shared") -> Wiring:
+    """Endpoints on 127.0.0.1 (``scheme`` ``tls`` for the hardened profile); ``radio``
+    ``tcp`` or ``udp`` gives each agent a radio plane endpoint of its own, ``multicast`` one
+    UDP multicast group on ``lo`` for all, ``shared`` none."""
+    ports = free_ports(2 * n + 1)
+    eps = [f"{scheme}/127.0.0.1:{p}" for p in ports[: n + 1]]
+    if radio == "multicast":
+        rad: tuple[str, ...] = (f"udp/224.0.0.224:{ports[n + 1]}#iface=lo",)
+    elif radio in ("tcp", "udp"):
+        rad = tuple(f"{radio}/127.0.0.1:{p}" for p in ports[n + 1 :])
+    else:
+        rad = ()
+    return Wiring(eps[0], tuple(eps[1:]), rad, radio == "multicast")
 
 
 def _flags(options: Mapping[str, object]) -> list[str]:
@@ -97,5 +118,6 @@ def agent_cmd(
         "--listen",
         wiring.agents[i],
         *conn,
+        *wiring.radio_flags(i),
         *_flags(options),
     ]

@@ -111,11 +111,12 @@ def run_swarm(
     hardened: bool = False,
     tls_dir: str | None = None,
     key_file: str | None = None,
+    radio: str = "shared",
 ) -> int:
     """Spawn and supervise the world and agents; returns the exit code. ``key`` None runs
     unauthenticated (the children get ``--insecure``). ``hardened`` wires them over TLS with
     the certificates in ``tls_dir``, or fresh ones of a per-run CA (:func:`hardened_dir`)."""
-    wiring = loopback(n_agents, "tls" if hardened else "tcp")
+    wiring = loopback(n_agents, "tls" if hardened else "tcp", radio)
     if hardened and tls_dir is None:
         try:
             tls_dir = str(hardened_dir(n_agents))

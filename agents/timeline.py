@@ -116,10 +116,17 @@ def critical_path(
     ``hop_median`` the median hop (None when nobody waits: ``jacobi``, ``independent``)."""
     parts = path_parts(tick_t, tl, decision_s, fuse_s, schedules)
     hops = parts.pop("hops")
+    hops = hops[np.isfinite(hops)]
+    # ticks with an absent agent (cut off, stalled) have no milestones from it: the medians
+    # are over the ticks where every stretch is known
+    whole = np.all([np.isfinite(v) for v in parts.values()], axis=0)
     out = {
-        name: round(float(np.median(v)) * (1 if name == "rounds" else 1e3), 3)
+        name: round(float(np.median(v[whole])) * (1 if name == "rounds" else 1e3), 3)
+        if whole.any()
+        else None
         for name, v in parts.items()
     }
+    out["ticks"] = int(whole.sum())
     out["hop_median"] = round(float(np.median(hops)) * 1e3, 3) if hops.size else None
     return out
 
@@ -130,7 +137,10 @@ def run_path(res: RunResult) -> dict:
 
 
 def format_path(p: dict) -> str:
-    """One line for the run summary from :func:`critical_path`."""
+    """One line for the run summary from :func:`critical_path` (None: no tick had every
+    agent's milestones)."""
+    if p["tick"] is None:
+        return "tick: no tick with every agent's milestones (the critical path is unknown)"
     r = p["rounds"]
     hop = "none" if p["hop_median"] is None else f"{p['hop_median']:.2f}"
     return (

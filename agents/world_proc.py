@@ -31,9 +31,11 @@ from lmswarm.config import Scenario
 from lmswarm.record import Recorder, RunResult
 from lmswarm.world import World
 
+DROP = zenoh.CongestionControl.DROP  # the world's ticks never wait on a link
 FIRST_TICK_TIMEOUT_S = 30.0  # the barrier timeout before any tick was timed
 TIMEOUT_FLOOR_S = 2.0  # the derived barrier timeout is never shorter
 TIMEOUT_FACTOR = 10.0  # ... and is this many median tick durations
+REPUBLISH_S = 0.5  # with no agent present, the tick is published again this often
 
 
 def barrier_timeout(durations: list[float], fixed: float | None) -> float:
@@ -56,8 +58,10 @@ class WorldProcess:
         swarm: str,
         key: bytes | None = None,
         run: int = 0,
+        wire=None,
     ):
         self.s, self.sc, self.seed, self.n, self.swarm = session, sc, seed, n_agents, swarm
+        self.wire = wire  # agents.wire.WireCounter of the world's control plane, or None
         self.world = World(sc, seed, run)
         self.nonce = secrets.token_bytes(P.NONCE_LEN) if key is not None else b""
         self.seal = P.Sealer(key, self.nonce)
@@ -71,7 +75,14 @@ class WorldProcess:
                 P.key(swarm, "alive", "agent", "*"), self._on_alive, history=True
             ),
         ]
-        self.tick_pub = session.declare_publisher(P.key(swarm, "tick"))
+        # the clock: never waits on a congested or unreachable agent's link (an agent that
+        # misses a tick is waited for until the barrier timeout, then the present ones go on)
+        self.tick_pub = session.declare_publisher(
+            P.key(swarm, "tick"),
+            congestion_control=DROP,
+            priority=zenoh.Priority.INTERACTIVE_HIGH,
+            express=True,
+        )
         self.token = session.liveliness().declare_token(P.key(swarm, "alive", "world"))
 
     # -- callbacks (Zenoh threads): never raise, never block ----------------------------------
@@ -97,7 +108,8 @@ class WorldProcess:
                 self.drops.add("seeker")
                 return
         if isinstance(m, P.Join):
-            query.reply(ke, self.seal.seal(ke, P.Welcome(m.challenge, self.nonce), nonce=b""))
+            welcome = self.seal.seal(ke, P.Welcome(m.challenge, self.nonce), nonce=b"")
+            query.reply(ke, welcome)
             return
         if m.k > self.sc.scenario.n_steps:
             self.drops.add("seeker")
@@ -105,6 +117,8 @@ class WorldProcess:
         z = self.world.measure(i, m.k, np.array(m.pose, dtype=float))
         self.served += 1
         reading = P.Reading(m.k, bool(z.detected), float(z.rss), float(z.bear))
+        # replies keep Zenoh's blocking congestion control (with DROP, replies were lost on an
+        # idle loopback link in our tests): bounded by wait_before_close (agents.zconf)
         query.reply(ke, self.seal.seal(ke, reading))
 
     def _on_report(self, sample: zenoh.Sample) -> None:
@@ -128,7 +142,7 @@ class WorldProcess:
         progress: Callable[[int, int], None] | None = None,
     ) -> RunResult:
         """Run the mission; returns its result whatever happens (``status``, ``reason``)."""
-        run = _Run(self, pace, period, tick_timeout)
+        run = _Run(self, pace, period, tick_timeout, absent_s=wait_s)
         try:
             run.wait_for_agents(wait_s)
             run.ticks(progress)
@@ -157,9 +171,17 @@ class _Abort(Exception):
 class _Run:
     """The bookkeeping of one run of the world's main loop."""
 
-    def __init__(self, w: WorldProcess, pace: str, period: float, tick_timeout: float | None):
+    def __init__(
+        self,
+        w: WorldProcess,
+        pace: str,
+        period: float,
+        tick_timeout: float | None,
+        absent_s: float = 30.0,
+    ):
         sc, n = w.sc, w.n
         self.w, self.pace, self.period, self.fixed_timeout = w, pace, period, tick_timeout
+        self.absent_s = absent_s  # how long the world waits with no agent present
         self.K = sc.scenario.n_steps
         self.rec = Recorder.of(sc, n, timeline=True)
         self.t0 = time.perf_counter()
@@ -169,6 +191,9 @@ class _Run:
         self.silent: set[int] = set()  # missed a barrier timeout, not waited for until heard
         self.lost: dict[int, dict] = {}
         self.rejoined: dict[int, list[dict]] = {}
+        # when each agent was out of the run (lost, or silent past a barrier timeout) and back:
+        # [{"why", "from_tick", "from_s", "to_tick", "to_s"}], to_* None while still out
+        self.absent: dict[int, list[dict]] = {}
         self.silent_ticks = [0] * n
         self.links: dict[int, dict[str, int]] = {}
         self.late_ticks = 0
@@ -188,6 +213,22 @@ class _Run:
     def _after(self) -> float:
         return round(time.perf_counter() - self.t0, 3)
 
+    def _cut(self, i: int, why: str) -> None:
+        """Agent i is out of the run from this tick (``lost``: its token went; ``silent``: no
+        report within a barrier timeout); recorded unless it is out already."""
+        spans = self.absent.setdefault(i, [])
+        if not spans or spans[-1]["to_tick"] is not None:
+            spans.append(
+                {"why": why, "from_tick": self.k, "from_s": self._after(), "to_tick": None}
+                | {"to_s": None}
+            )
+
+    def _in_again(self, i: int) -> None:
+        """Agent i is heard again: its open absence, if any, ends at this tick."""
+        spans = self.absent.get(i)
+        if spans and spans[-1]["to_tick"] is None:
+            spans[-1] |= {"to_tick": self.k, "to_s": self._after()}
+
     # -- events --------------------------------------------------------------------------------
     def handle(self, ev) -> None:
         kind, ke, val = ev
@@ -200,6 +241,7 @@ class _Run:
             if val in self.alive:
                 self.alive.discard(val)
                 self.lost[val] = {"tick": self.k, "after_s": self._after()}
+                self._cut(val, "lost")
                 if not stop.REQUESTED.is_set():  # agents leave first when the run is stopped
                     print(f"lmswarm world: agent {val} lost at tick {self.k}", file=sys.stderr)
         else:
@@ -219,10 +261,7 @@ class _Run:
         except P.MessageError:
             w.drops.add("report")
             return
-        self.heard.add(i)
-        self.silent.discard(i)
-        if isinstance(m, P.Back) or (isinstance(m, P.Hello) and self.k < 0):
-            self._present(i)
+        self._heard(i, m)
         if isinstance(m, P.Back):
             return
         if isinstance(m, P.Hello):
@@ -248,6 +287,16 @@ class _Run:
         self.positions[i] = (m.state[0], m.state[1])
         if k == self.k:
             self.reported.add(i)
+
+    def _heard(self, i: int, m: P.Hello | P.Report | P.Back) -> None:
+        """An authentic message of agent i: it is not silent any more; a Back (or a Hello
+        before the run) makes it present; a report of a present agent ends its absence."""
+        self.heard.add(i)
+        self.silent.discard(i)
+        if isinstance(m, P.Back) or (isinstance(m, P.Hello) and self.k < 0):
+            self._present(i)
+        if i in self.alive:
+            self._in_again(i)
 
     def _present(self, i: int) -> None:
         """Agent i sent an authenticated Back (or, before the run, a Hello): it is in the
@@ -293,27 +342,99 @@ class _Run:
                 self._realtime_tick(t_tick)
             else:  # the last tick waits for the final reports (the beliefs) in either pace
                 self._barrier_tick(t_tick)
+            if k == K:
+                self._wait_absent()
             self.durations.append(time.monotonic() - t_tick)
             self._check_chain(k)
             if progress is not None:
                 progress(k, K)
 
     def _barrier_tick(self, t_tick: float) -> None:
+        """Until every present agent of the tick's order (alive, not silent) reported it, or
+        the barrier timeout: then the missing ones are silent (cut off: recorded) and the
+        present ones go on. With no agent present the world never races ahead: it waits
+        (:meth:`_wait_present`)."""
         end = t_tick + barrier_timeout(self.durations, self.fixed_timeout)
-        while not (self.alive & self.order) - self.silent <= self.reported:
+        while True:
+            waited = (self.alive & self.order) - self.silent
+            if not waited:
+                self._wait_present()
+                return
+            if waited <= self.reported:
+                return
             left = end - time.monotonic()
             if left <= 0:
-                missing = sorted((self.alive & self.order) - self.silent - self.reported)
+                missing = sorted(waited - self.reported)
                 for i in missing:
                     self.silent_ticks[i] += 1
+                    self._cut(i, "silent")
                 self.silent |= set(missing)
                 print(
                     f"lmswarm world: tick {self.k}: no report from {missing} within "
                     f"{end - t_tick:.1f} s, going on without waiting for them",
                     file=sys.stderr,
                 )
-                return
-            self._next_event(left)
+                if self.reported:
+                    return
+            else:
+                self._next_event(left)
+
+    def _wait_present(self) -> None:
+        """No agent of the tick's order is present: wait (the tick published again every
+        REPUBLISH_S, for the agents that missed it behind a cut link) until one reports this
+        tick or an absent one is back for the next, or _Abort after ``absent_s``."""
+        if self.reported:
+            return
+        w = self.w
+        t0 = time.monotonic()
+        said = False
+        next_pub = t0 + REPUBLISH_S
+        while not self.reported and not (self.alive - self.silent - self.order):
+            now = time.monotonic()
+            if now - t0 > self.absent_s:
+                raise _Abort(
+                    f"no agent present for {self.absent_s:g} s at tick {self.k} "
+                    "(every agent lost or cut off)"
+                )
+            if not said:
+                said = True
+                print(
+                    f"lmswarm world: tick {self.k}: no agent present, waiting up to "
+                    f"{self.absent_s:g} s for one",
+                    file=sys.stderr,
+                )
+            if now >= next_pub:
+                next_pub = now + REPUBLISH_S
+                w._publish(P.Tick(self.k, tuple(sorted(self.order)), self.pos(), False, w.nonce))
+            self._next_event(min(next_pub - now, 0.1))
+
+    def _absent_now(self) -> set[int]:
+        """Agents out of the run now: lost, or silent past a barrier timeout."""
+        return {i for i, v in self.absent.items() if v[-1]["to_tick"] is None} | self.silent
+
+    def _wait_absent(self) -> None:
+        """The last tick: agents cut off earlier (a partition) are waited for up to
+        ``absent_s``, the tick published again every REPUBLISH_S so that they see it when
+        their link heals; one that is back (its Back, :meth:`_present`) is put in the tick's
+        order and the tick published with it, so it reports its final belief too."""
+        w = self.w
+        if not self._absent_now() - self.reported:
+            return
+        t0 = time.monotonic()
+        print(
+            f"lmswarm world: the last tick waits up to {self.absent_s:g} s for the absent "
+            f"agents {sorted(self._absent_now() - self.reported)}",
+            file=sys.stderr,
+        )
+        next_pub = 0.0
+        while self._absent_now() - self.reported and time.monotonic() - t0 < self.absent_s:
+            back = (self.alive - self.silent) - self.order
+            now = time.monotonic()
+            if back or now >= next_pub:
+                self.order |= back
+                next_pub = now + REPUBLISH_S
+                w._publish(P.Tick(self.k, tuple(sorted(self.order)), self.pos(), False, w.nonce))
+            self._next_event(min(next_pub - now, 0.1))
 
     def _realtime_tick(self, t_tick: float) -> None:
         end = t_tick + self.period
@@ -349,14 +470,51 @@ class _Run:
                 file=sys.stderr,
             )
 
+    def _planes(self) -> dict:
+        """What the planes carried: per plane, the agents' messages and bytes as they count
+        them (``app``), the TCP payload and segments their sockets sent (``wire``, the
+        kernel's; the world's own sockets in ``world_wire``; absent for UDP), per tick and
+        agent too, and the Psi payload beside them (sums over the agents' last reports)."""
+        tot: dict[str, int] = {}
+        for c in self.rec.agent_counters.values():
+            for name, v in c.items():
+                if name.startswith(("app_", "wire_")) or name == "psi_bytes":
+                    tot[name] = tot.get(name, 0) + int(v)
+        names = {n.split("_")[1] for n in tot if n.startswith(("wire_", "app_"))}
+        planes = sorted(names | {"control", "radio"})
+        ticks = self.k + 1 if self.k >= 0 else 0
+        per = max(ticks * max(len(self.rec.agent_counters), 1), 1)
+        out: dict = {"ticks": ticks, "agents": len(self.rec.agent_counters)}
+        out["psi_bytes"] = tot.get("psi_bytes", 0)
+        out["psi_bytes_per_agent_tick"] = round(out["psi_bytes"] / per, 1)
+        for plane in planes:
+            d: dict = {"counted_on_wire": f"wire_{plane}_bytes_sent" in tot}
+            if plane != "shared":
+                d["app_messages"] = tot.get(f"app_{plane}_messages", 0)
+                d["app_bytes"] = tot.get(f"app_{plane}_bytes", 0)
+            if f"wire_{plane}_bytes_sent" in tot:
+                d["wire_bytes_sent"] = tot[f"wire_{plane}_bytes_sent"]
+                d["wire_segments_sent"] = tot[f"wire_{plane}_segments_sent"]
+                d["wire_bytes_per_agent_tick"] = round(d["wire_bytes_sent"] / per, 1)
+            out[plane] = d
+        if self.w.wire is not None:
+            out["world_wire"] = next(iter(self.w.wire.sample().values()))
+        return out
+
     def result(self) -> RunResult:
         w = self.w
         links: dict[str, int] = {}
         for c in self.links.values():
             for name, v in c.items():
                 links[name] = links.get(name, 0) + v
+        status, reason = self.status, self.reason
+        finished = np.isfinite(self.rec.est[-1]).all(axis=-1)
+        if status == "completed" and not finished.any():
+            status, reason = "aborted", "no agent finished the run (none reported the last tick)"
         counters = {
             "links": links,
+            "planes": self._planes(),
+            "absent_agents": {str(i): v for i, v in sorted(self.absent.items())},
             "lost_agents": {str(i): v for i, v in self.lost.items()},
             "rejoined_agents": {str(i): v for i, v in self.rejoined.items()},
             "silent_ticks": self.silent_ticks,
@@ -373,8 +531,8 @@ class _Run:
             w.sc,
             time.perf_counter() - self.t0,
             counters,
-            self.status,
-            self.reason,
+            status,
+            reason,
         )
 
 
@@ -409,6 +567,12 @@ def format_run_counters(s: dict) -> str | None:
             "dropped by the world: "
             + ", ".join(f"{k} {v}" for k, v in sorted(s["world_dropped"].items()))
         )
+    line = format_planes(s.get("planes"))
+    if line:
+        out.append(line)
+    absent = s.get("absent_agents")
+    if absent:
+        out.append("absent agents: " + "; ".join(format_absent(i, v) for i, v in absent.items()))
     rej = s.get("rejoined_agents")
     if rej:
         out.append(
@@ -418,3 +582,40 @@ def format_run_counters(s: dict) -> str | None:
             )
         )
     return "\n".join(out) or None
+
+
+def format_absent(i: str, spans: list[dict]) -> str:
+    """``2 from tick 25 (lost, 2.7 s) to tick 31 (8.1 s)`` for each absence of agent i."""
+    parts = []
+    for e in spans:
+        back = "the end" if e["to_tick"] is None else f"tick {e['to_tick']} ({e['to_s']:.1f} s)"
+        parts.append(f"from tick {e['from_tick']} ({e['why']}, {e['from_s']:.1f} s) to {back}")
+    return f"{i} " + ", ".join(parts)
+
+
+def format_planes(pl: dict | None) -> str | None:
+    """One line: per agent and tick, what each plane put on the wire (TCP payload, the
+    kernel's count) and sent (the application's count), with the Psi payload beside."""
+    if not pl or not pl.get("ticks"):
+        return None
+    per = max(pl["ticks"] * max(pl.get("agents", 1), 1), 1)
+    parts = []
+    for plane in ("shared", "control", "radio"):
+        d = pl.get(plane)
+        if not d:
+            continue
+        if "wire_bytes_per_agent_tick" in d:
+            wire = f"{d['wire_bytes_per_agent_tick']:g} B of TCP payload"
+        elif pl.get("shared"):
+            wire = "on the shared session"
+        else:
+            wire = "not counted on the wire (UDP)"
+        app = ""
+        if "app_bytes" in d:
+            app = f", sent {d['app_bytes'] / per:.1f} B in {d['app_messages'] / per:.2f} messages"
+        parts.append(f"{plane} {wire}{app}")
+    return (
+        "per agent and tick: "
+        + "; ".join(parts)
+        + f"; Psi payload {pl['psi_bytes_per_agent_tick']:g} B"
+    )

@@ -11,6 +11,8 @@ import zenoh
 
 from agents import certs
 
+BLOCK_MS = 250.0  # Zenoh's wait_before_close: the longest a blocking send may wait (ms)
+
 
 def make_config(
     listen: Sequence[str] = (),
@@ -18,8 +20,18 @@ def make_config(
     config_file: str | None = None,
     lease_ms: int = 1000,
     multicast: bool = False,
+    block_ms: float = BLOCK_MS,
+    autoconnect: bool = True,
 ) -> zenoh.Config:
-    """A peer-mode config; ``config_file`` (Zenoh JSON5) is the base when given."""
+    """A peer-mode config; ``config_file`` (Zenoh JSON5) is the base when given.
+
+    Swarm members are wired explicitly (every agent connects to the world and to the agents
+    before it), so they do not connect to the peers gossip tells them of (the world and the
+    agents pass ``autoconnect`` False): in Zenoh 1.10 that connection attempt runs on the
+    thread that delivers the gossiping peer's messages, and towards a peer cut off by a
+    partition it stalled every tick of the world for as long as the partition lasted. Gossip
+    itself stays on, so an observer (``lmswarm watch``, a test's session) still finds every
+    member."""
     conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
     conf.insert_json5("mode", '"peer"')
     conf.insert_json5("scouting/multicast/enabled", "true" if multicast else "false")
@@ -32,7 +44,16 @@ def make_config(
             "connect/retry",
             '{"period_init_ms": 100, "period_max_ms": 200, "period_increase_factor": 2}',
         )
+    if not autoconnect:
+        conf.insert_json5("scouting/gossip/autoconnect", "[]")
     conf.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
+    # a message that must not be dropped (declarations, gossip, liveliness) waits at most this
+    # long for room on a link whose peer is unreachable, then the link is closed: Zenoh's
+    # default (5 s) stalled the thread delivering the world's ticks behind a dead peer's link
+    conf.insert_json5(
+        "transport/link/tx/queue/congestion_control/block/wait_before_close",
+        str(int(block_ms * 1000)),
+    )
     return conf
 
 

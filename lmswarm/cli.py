@@ -283,11 +283,11 @@ def _first(e: BaseException) -> str:
     return str(e).split(" at /")[0].strip()
 
 
-def _zconf(a: argparse.Namespace):
+def _zconf(a: argparse.Namespace, autoconnect: bool = False):
     from agents.zconf import make_config
 
     try:
-        return make_config(a.listen, a.connect, a.zenoh_config)
+        return make_config(a.listen, a.connect, a.zenoh_config, autoconnect=autoconnect)
     except Exception as e:  # zenoh reports bad endpoints or files as plain exceptions
         raise ConfigError(f"zenoh configuration: {_first(e)}") from None
 
@@ -333,15 +333,22 @@ def cmd_world(a: argparse.Namespace) -> int:
     n = sc.scenario.agents
     _harden(a, conf, "world", n, key)
     bar = Progress(sc.scenario.n_steps + 1, label="ticks", quiet=a.quiet)
+    tick_log = open(a.tick_log, "a", buffering=1) if a.tick_log else None  # noqa: SIM115
+
+    def progress(k: int, _K: int) -> None:
+        bar.update()
+        if tick_log is not None:  # the tick that ends now, then the next one starts
+            tick_log.write(f"{k + 1}\n")
+
     try:
         with zenoh.open(conf) as session:
-            w = WorldProcess(session, sc, a.seed, n, a.swarm, key)
+            w = WorldProcess(session, sc, a.seed, n, a.swarm, key, wire=_world_wire(a))
             try:
-                res = w.run(
-                    a.pace, a.period, a.wait, a.tick_timeout, progress=lambda k, K: bar.update()
-                )
+                res = w.run(a.pace, a.period, a.wait, a.tick_timeout, progress=progress)
             finally:
                 w.close()
+                if tick_log is not None:
+                    tick_log.close()
     except zenoh.ZError as e:
         print(f"lmswarm world: cannot open the Zenoh session: {_first(e)}", file=sys.stderr)
         return 2
@@ -385,6 +392,7 @@ def cmd_agent(a: argparse.Namespace) -> int:
     key = _run_key(a, sc)
     conf = _zconf(a)
     _harden(a, conf, f"agent{a.id}", sc.scenario.agents, key)
+    radio_conf, wire = _radio(a)
     return agent_main(
         sc,
         a.seed,
@@ -396,7 +404,41 @@ def cmd_agent(a: argparse.Namespace) -> int:
         key,
         a.connect_timeout,
         a.connect,
+        radio_conf,
+        wire,
     )
+
+
+def _world_wire(a: argparse.Namespace):
+    from agents.wire import WireCounter, port_of
+
+    def ports(eps: list[str]) -> set[int]:
+        return {p for e in eps if e.startswith("tcp/") and (p := port_of(e)) is not None}
+
+    return WireCounter({"control": (ports(a.listen), ports(a.connect))})
+
+
+def _radio(a: argparse.Namespace):
+    """The radio plane's Zenoh config (None: it shares the control plane's session) and the
+    per-plane wire counter (:mod:`agents.wire`)."""
+    from agents.wire import WireCounter, port_of
+    from agents.zconf import make_config
+
+    def ports(eps: list[str]) -> set[int]:
+        return {p for e in eps if e.startswith("tcp/") and (p := port_of(e)) is not None}
+
+    control = (ports(a.listen), ports(a.connect))
+    if not (a.radio_listen or a.radio_connect):
+        return None, WireCounter({"shared": control})
+    if a.hardened:
+        raise ConfigError("--hardened covers one plane: it cannot go with --radio-listen yet")
+    try:
+        conf = make_config(a.radio_listen, a.radio_connect, autoconnect=False)
+    except Exception as e:  # zenoh reports bad endpoints as plain exceptions
+        raise ConfigError(f"radio plane: {_first(e)}") from None
+    radio = (ports(a.radio_listen), ports(a.radio_connect))
+    planes = {"control": control, "radio": radio} if any(radio) else {"control": control}
+    return conf, WireCounter(planes)  # a UDP radio plane has no kernel counters
 
 
 def cmd_swarm(a: argparse.Namespace) -> int:
@@ -410,6 +452,8 @@ def cmd_swarm(a: argparse.Namespace) -> int:
         raise ConfigError("--insecure and --key-file exclude each other")
     if a.insecure and a.hardened:
         raise ConfigError("--hardened needs a swarm key (it cannot go with --insecure)")
+    if a.hardened and a.radio != "shared":
+        raise ConfigError("--hardened covers one plane: it cannot go with --radio yet")
     try:
         key = (
             None
@@ -442,6 +486,7 @@ def cmd_swarm(a: argparse.Namespace) -> int:
         a.hardened,
         a.tls_dir,
         a.key_file,
+        a.radio,
     )
 
 
@@ -453,7 +498,7 @@ def cmd_watch(a: argparse.Namespace) -> int:
     if a.agents is not None and not 1 <= a.agents <= 256:
         raise ConfigError("--agents must be in 1..256")
     key = _run_key(a, sc)
-    conf = _zconf(a)
+    conf = _zconf(a, autoconnect=True)  # it connects to the world and finds the agents
     _harden(a, conf, "watch", a.agents or sc.scenario.agents, key)
     _graceful_sigterm()
     return watch(conf, a.swarm, Codec(sc.quantizer.levels), a.once, a.timeout, key=key)
@@ -599,10 +644,41 @@ def make_parser() -> argparse.ArgumentParser:
                 "seconds (default: 10 median tick durations, at least 2 s; 30 s for tick 0)",
             )
             p.add_argument("--plot", action="store_true", help="write fig2.png")
+            if name == "world":
+                p.add_argument(
+                    "--tick-log",
+                    metavar="FILE",
+                    help="append each tick's number to FILE as it starts (for testbeds that "
+                    "act at a given tick)",
+                )
         if name == "agent":
             p.add_argument("--id", type=int, required=True, help="agent id, 0..N-1")
+            p.add_argument(
+                "--radio-listen",
+                action="append",
+                default=[],
+                metavar="ENDPOINT",
+                help="the radio plane (Psi packets and their catch-up) on a Zenoh session of "
+                "its own, listening here: tcp/, udp/ or a udp/ multicast group "
+                "(udp/224.0.0.224:7450#iface=eth1); repeatable (default: the radio plane "
+                "shares the control plane's session and endpoints)",
+            )
+            p.add_argument(
+                "--radio-connect",
+                action="append",
+                default=[],
+                metavar="ENDPOINT",
+                help="radio plane endpoint to connect to (repeatable)",
+            )
         if name == "swarm":
             p.add_argument("--swarm", default=f"run{os.getpid()}", help="swarm name")
+            p.add_argument(
+                "--radio",
+                choices=("shared", "tcp", "udp", "multicast"),
+                default="shared",
+                help="the radio plane: on the control plane's session (shared, the default) "
+                "or a session of its own over TCP, UDP unicast or a UDP multicast group on lo",
+            )
             _key_args(p)
         else:
             _zenoh_args(p, keyed=True)
