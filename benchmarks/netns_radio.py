@@ -22,6 +22,7 @@ import argparse
 import contextlib
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -29,6 +30,8 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+
+import numpy as np
 
 from agents.commands import CLI
 from agents.keys import write_key_file
@@ -230,6 +233,7 @@ def run_swarm(
     faults: tuple[Fault, ...] = (),
     timeout: float = 240.0,
     world_opts: tuple[str, ...] = (),
+    keep: Path | None = None,
 ) -> dict:
     """Run the world and ``n`` agents across ``sides``, applying ``faults``; returns the
     world's summary.json with ``exit``, ``stderr`` (the world's), ``fault_log`` (when each
@@ -271,6 +275,8 @@ def run_swarm(
                 time.sleep(0.02)
             stdout = procs[0].stdout.read()
             reader.join(timeout=5)
+            procs[0].stdout.close()
+            procs[0].stderr.close()
             for p in procs[1:]:
                 with contextlib.suppress(subprocess.TimeoutExpired):
                     p.wait(timeout=20)
@@ -285,6 +291,11 @@ def run_swarm(
         after = {p: sides.counters(p) for p in ("control", "radio")}
         summary = out / "summary.json"
         s = json.loads(summary.read_text()) if summary.exists() else {}
+        if (out / "result.npz").exists():  # when the world published each tick
+            with np.load(out / "result.npz") as z:
+                s["tick_t"] = [float(t) for t in z["tick_t"]] if "tick_t" in z else []
+            if keep is not None:
+                shutil.copy(out / "result.npz", keep)
     planes = ("control", "radio") if sides.split else ("control",)
     s |= {
         "exit": procs[0].returncode,
@@ -308,6 +319,8 @@ ROWS = {
     "radio-down5": dict(split=True, faults=(Fault(25, 5.0, "radio"),)),
     "radio-tbf20k": dict(split=True, tbf=("20kbit", "50ms")),
     "radio-udp-tbf20k": dict(split=True, tbf=("20kbit", "50ms"), radio="udp"),
+    "radio-tcp": dict(split=True, radio="tcp"),
+    "radio-udp": dict(split=True, radio="udp"),
     "radio-mcast": dict(split=True, radio="multicast"),
 }
 
@@ -322,7 +335,25 @@ def row(name: str, n: int = 4, steps: int = 100, seed: int = 0) -> dict:
         s = run_swarm(sides, n, args, radio, spec.get("faults", ()))
     keep = ("status", "reason", "exit", "rmse", "finished_agents", "lost_agents")
     keep += ("rejoined_agents", "absent_agents", "wall_s", "planes", "fault_log", "link")
-    return {"row": name, **{k: s.get(k) for k in keep}, "printed": s["stdout"]}
+    out = {"row": name, **{k: s.get(k) for k in keep}, "printed": s["stdout"]}
+    return out | {"tick_ms": tick_ms(s)}
+
+
+def tick_ms(s: dict) -> dict:
+    """Median tick time (ms): over the whole run, and for runs with an absence, over the
+    ticks during it (the healthy side's pace) and outside it."""
+    t = np.asarray(s.get("tick_t") or [], dtype=float)
+    d = np.diff(t) * 1e3
+    out = {"all": round(float(np.nanmedian(d)), 1) if d.size else None}
+    spans = [e for v in (s.get("absent_agents") or {}).values() for e in v]
+    if spans and d.size:
+        lo = min(e["from_tick"] for e in spans)
+        hi = max(len(d) if e["to_tick"] is None else e["to_tick"] for e in spans)
+        inside = d[lo : max(hi - 1, lo + 1)]
+        outside = np.concatenate([d[: max(lo - 1, 0)], d[hi + 1 :]])
+        out["during_absence"] = round(float(np.nanmedian(inside)), 1) if inside.size else None
+        out["outside"] = round(float(np.nanmedian(outside)), 1) if outside.size else None
+    return out
 
 
 def main() -> None:

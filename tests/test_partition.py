@@ -1,0 +1,96 @@
+"""Real links between two network namespaces (benchmarks/netns_radio.py): partitions by
+``ip link set down``/``up`` and ``tbf`` rate caps, with real processes and Zenoh sessions.
+
+Side A holds the world and agents 0, 1; side B agents 2, 3. Skipped with the reason where
+network namespaces cannot be made (not root, no ``ip``/``tc``, or not permitted); every
+namespace is deleted whatever happens. Kept lean: 60 ticks (the faults at tick 25), 100
+particles.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytestmark = [pytest.mark.zenoh, pytest.mark.slow]
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+
+from netns_radio import Fault, Sides, namespaces_permitted, run_swarm, tick_ms  # noqa: E402
+
+N, STEPS = 4, 60
+ARGS = ["--agents", str(N), "--steps", str(STEPS), "--particles", "100", "--seed", "0"]
+
+
+@pytest.fixture(autouse=True)
+def _netns():
+    why = namespaces_permitted()
+    if why:
+        pytest.skip(why)
+    yield
+    left = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True, check=False)
+    assert f"lmr{os.getpid() % 100000}" not in left.stdout  # this testbed's namespaces deleted
+
+
+def _finished(s: dict) -> None:
+    assert s["exit"] == 0 and s["status"] == "completed", s["stderr"]
+    assert "finished_agents" not in s, s["stderr"]  # every agent reported the last tick
+    assert math.isfinite(s["rmse"]) and math.isfinite(s["entropy"])
+    assert "nan" not in s["stdout"].lower()
+
+
+def test_a_partition_of_half_the_swarm_on_the_shared_link_is_survived():
+    """Both planes on one veth pair, down for 5 s at tick 25: the world paces agents 0 and 1
+    on its side, agents 2 and 3 are dropped (recorded cut off and back), rejoin with catch-up
+    when the link heals (the last tick waits for them), and every agent finishes."""
+    with Sides() as sides:
+        clean = run_swarm(sides, N, ARGS, "none")
+        s = run_swarm(sides, N, ARGS, "none", (Fault(25, 5.0),))
+    _finished(clean)
+    _finished(s)
+    for i in ("2", "3"):
+        spans = s["absent_agents"][i]
+        assert spans[0]["from_tick"] >= 25 and spans[-1]["to_tick"] is not None, spans
+    assert sum(s["caught_up"][2:]) > 0  # the rejoined agents fetched what they missed
+    # the healthy side keeps its pace: the median tick while 2 and 3 were cut off (two agents
+    # planning) within 1.5x of the clean run's (four agents). Known to fail: a Zenoh 1.10
+    # session stalls while a peer it sends to is unreachable, until the link is back
+    # (reproduced with bare sessions: benchmarks/zenoh_partition_stall.py; docs/radio.md)
+    during = tick_ms(s)["during_absence"]
+    print({"clean": tick_ms(clean), "partition": tick_ms(s)})
+    healthy_dropped = {"0", "1"} & set(s["absent_agents"])
+    if healthy_dropped or during is None or during > 1.5 * tick_ms(clean)["all"]:
+        pytest.xfail(
+            f"the healthy side stalled: {tick_ms(s)} against {tick_ms(clean)}, "
+            f"dropped {sorted(healthy_dropped)}"
+        )
+
+
+def test_a_radio_outage_leaves_everyone_in_the_run():
+    """The radio plane on its own veth pair, down for 5 s at tick 25, the control plane
+    intact: the agents are out of radio range, not out of the run: all keep measuring, none
+    is dropped, all finish."""
+    with Sides(split=True) as sides:
+        s = run_swarm(sides, N, ARGS, "tcp", (Fault(25, 5.0, "radio"),))
+    _finished(s)
+    assert any(s["missed_plans"]), s  # the packets across the cut link did not come
+    if s["absent_agents"]:  # the same Zenoh stall, on the radio session (docs/radio.md)
+        pytest.xfail(f"agents dropped during a radio outage: {s['absent_agents']}")
+
+
+@pytest.mark.parametrize("radio", ["tcp", "udp"])
+def test_a_20_kbit_radio_link_starts_and_finishes(radio):
+    """The radio plane on a 20 kbit/s tbf link (queue 50 ms) on side B, the control plane on a
+    second, unconstrained pair: the swarm starts and finishes (on one shared 20 kbit/s link
+    it never started: the harness's traffic did not fit); the radio plane's bytes are the
+    kernel's count of that veth."""
+    with Sides(split=True) as sides:
+        sides.tbf("radio", "20kbit", "50ms")
+        s = run_swarm(sides, N, ARGS[:-2] + ["--steps", "30"], radio)
+    _finished(s)
+    assert s["link"]["radio"]["tx_bytes"] > 0
+    assert s["planes"]["radio"]["app_messages"] > 0
