@@ -345,6 +345,8 @@ class _Run:
             if k == K:
                 self._wait_absent()
             self.durations.append(time.monotonic() - t_tick)
+            if w.wire is not None:  # a socket keeps its last sample when it closes
+                w.wire.sample()
             self._check_chain(k)
             if progress is not None:
                 progress(k, K)

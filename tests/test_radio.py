@@ -1,0 +1,99 @@
+"""The radio plane on a session of its own, what each plane carries, and a world that never
+races ahead of absent agents: real processes and Zenoh sessions on 127.0.0.1."""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import subprocess
+import time
+
+import pytest
+
+from agents.commands import CLI
+from agents.world_proc import format_planes
+from tests.test_swarm import Swarm
+
+pytestmark = pytest.mark.zenoh
+ARGS = ["--steps", "8", "--particles", "60", "--seed", "0"]
+
+
+def _swarm(tmp_path, radio: str) -> dict:
+    out = tmp_path / radio
+    r = subprocess.run(
+        [*CLI, "swarm", "--agents", "3", *ARGS, "--radio", radio, "--quiet", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert r.returncode == 0, r.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "completed" and math.isfinite(s["rmse"])
+    assert "per agent and tick: " in r.stdout
+    return s
+
+
+def test_a_tcp_radio_plane_is_counted_apart_from_the_control_plane(tmp_path):
+    """--radio tcp: the Psi packets go over their own sessions; each plane's TCP payload is
+    counted (the kernel's, per socket), and the radio plane's is above the Psi payload (the
+    same packet goes to every peer, framed) but far below the control plane's."""
+    pl = _swarm(tmp_path, "tcp")["planes"]
+    radio, control = pl["radio"], pl["control"]
+    assert radio["counted_on_wire"] and control["counted_on_wire"]
+    assert radio["app_messages"] >= 3 * 9  # every agent's packet of every tick
+    assert radio["app_bytes"] == pl["psi_bytes"] > 0
+    assert pl["psi_bytes"] < radio["wire_bytes_sent"] < control["wire_bytes_sent"]
+    assert pl["world_wire"]["bytes_sent"] > 0
+    assert "radio" in format_planes(pl)
+
+
+def test_a_udp_radio_plane_runs_and_says_what_it_cannot_count(tmp_path):
+    s = _swarm(tmp_path, "udp")
+    pl = s["planes"]
+    assert not pl["radio"]["counted_on_wire"] and pl["radio"]["app_messages"] >= 3 * 9
+    assert pl["control"]["counted_on_wire"]
+    assert "not counted on the wire (UDP)" in format_planes(pl)
+
+
+def test_the_shared_plane_is_counted_as_one(tmp_path):
+    pl = _swarm(tmp_path, "shared")["planes"]
+    assert pl["shared"]["wire_bytes_sent"] > 0 and "control" in pl and "radio" in pl
+    assert pl["radio"]["app_bytes"] == pl["psi_bytes"]
+
+
+@pytest.mark.slow
+def test_the_world_never_races_when_no_agent_is_present(tmp_path):
+    """Every agent stopped (SIGSTOP) mid-run: the world times them out, then waits with no
+    agent present (it used to run the remaining ticks in no time and call the run complete)
+    and aborts after --wait s, exit 1, the absences recorded; no agent finished."""
+    sw = Swarm(
+        tmp_path,
+        2,
+        ["--steps", "200", "--particles", "60"],
+        "norace",
+        world_opts={"tick_timeout": 1.0, "wait": 3.0},
+    )
+    try:
+        deadline = time.monotonic() + 60
+        while not sw.out.exists() and time.monotonic() < deadline:  # not written before
+            if sw.world.poll() is not None:
+                break
+            time.sleep(0.2)
+            if time.monotonic() > deadline - 55:  # about 5 s of ticking
+                break
+        for a in sw.agents:
+            a.send_signal(signal.SIGSTOP)
+        rc, _, err = sw.wait(60)
+        for a in sw.agents:
+            a.send_signal(signal.SIGCONT)
+        s = json.loads((sw.out / "summary.json").read_text())
+    finally:
+        sw.stop()
+    assert rc == 1, err
+    assert s["status"] == "aborted" and "no agent present" in s["reason"], s["reason"]
+    assert set(s["absent_agents"]) == {"0", "1"}
+    k = s["absent_agents"]["0"][0]["from_tick"]
+    assert 0 < k < 200  # it stopped where the agents did, not at the end
+    assert "nan" not in err.lower().replace("nonce", "")
