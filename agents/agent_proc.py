@@ -136,13 +136,15 @@ class AgentProcess:
         self.world_gone_at: float | None = None  # when the world's token went (it may return)
         self.grace_s = 10.0  # how long the world may be gone before this agent gives up
         self.t0 = time.monotonic()
-        # Psi on the air: best effort, dropped on congestion, sent at once (no batching)
+        # Psi on the air: dropped on congestion, sent at once (no batching), and on a radio
+        # plane of its own best effort (Zenoh may then use a best-effort link such as UDP);
+        # on the shared session with the QoS it always had (reliable), so that mode is as before
         self.pub = self.r.declare_publisher(
             P.key(swarm, "psi", agent_id),
             congestion_control=DROP,
             priority=zenoh.Priority.DATA_HIGH,
             express=True,
-            reliability=zenoh.Reliability.BEST_EFFORT,
+            **({"reliability": zenoh.Reliability.BEST_EFFORT} if self.split else {}),
         )
         self.rep = session.declare_publisher(
             P.key(swarm, "report", agent_id), congestion_control=DROP

@@ -67,25 +67,24 @@ def test_the_shared_plane_is_counted_as_one(tmp_path):
 def test_the_world_never_races_when_no_agent_is_present(tmp_path):
     """Every agent stopped (SIGSTOP) mid-run: the world times them out, then waits with no
     agent present (it used to run the remaining ticks in no time and call the run complete)
-    and aborts after --wait s, exit 1, the absences recorded; no agent finished."""
+    and aborts after --wait s (15 here), exit 1, the absences recorded."""
+    log = tmp_path / "ticks"
     sw = Swarm(
         tmp_path,
         2,
         ["--steps", "200", "--particles", "60"],
         "norace",
-        world_opts={"tick_timeout": 1.0, "wait": 3.0},
+        world_opts={"tick_timeout": 1.0, "wait": 15.0, "tick_log": log},
     )
     try:
         deadline = time.monotonic() + 60
-        while not sw.out.exists() and time.monotonic() < deadline:  # not written before
-            if sw.world.poll() is not None:
+        while time.monotonic() < deadline and sw.world.poll() is None:
+            if log.exists() and len(log.read_text().split()) >= 3:  # it is ticking
                 break
-            time.sleep(0.2)
-            if time.monotonic() > deadline - 55:  # about 5 s of ticking
-                break
+            time.sleep(0.1)
         for a in sw.agents:
             a.send_signal(signal.SIGSTOP)
-        rc, _, err = sw.wait(60)
+        rc, _, err = sw.wait(90)
         for a in sw.agents:
             a.send_signal(signal.SIGCONT)
         s = json.loads((sw.out / "summary.json").read_text())
