@@ -59,7 +59,10 @@ CATCHUP_REPLY_S = 5.0  # how long one catch-up query accepts replies
 # a partition cuts this agent off from the world: its token goes and comes back when the link
 # heals, so the agent waits this long (or --connect-timeout if longer) before it gives up
 WORLD_GRACE_S = 30.0
-DROP = zenoh.CongestionControl.DROP  # puts and queries never wait on a link
+# puts never wait on a link; queries and replies keep Zenoh's blocking mode, bounded by
+# wait_before_close (agents.zconf): with DROP, seeker queries were lost under a flood of a
+# stranger's packets and the run's result changed (tests/test_chaos.py's flood test)
+DROP = zenoh.CongestionControl.DROP
 
 
 class _Refused(Exception):
@@ -260,7 +263,7 @@ class AgentProcess:
         payload = self.seal.seal(ke, P.Join(challenge), nonce=b"")
         end = time.monotonic() + timeout
         while time.monotonic() < end:
-            for reply in self.s.get(ke, payload=payload, timeout=1.0, congestion_control=DROP):
+            for reply in self.s.get(ke, payload=payload, timeout=1.0):
                 if reply.ok is None:
                     continue
                 try:
@@ -450,7 +453,6 @@ class AgentProcess:
             on_reply,
             payload=self._query_payload(k),
             timeout=SEEKER_TIMEOUT_S,
-            congestion_control=DROP,
         )
 
     def _reading(self, k: int, data: bytes | None) -> Measurement | None:
@@ -482,7 +484,6 @@ class AgentProcess:
                 P.key(self.swarm, "seeker", self.id),
                 payload=self._query_payload(k),
                 timeout=min(left, 0.5),
-                congestion_control=DROP,
             ):
                 if reply.ok is not None and z is None:
                     z = self._reading(k, reply.ok.payload.to_bytes())
@@ -663,7 +664,6 @@ class AgentProcess:
             payload=self.seal.seal(ke, P.Catchup(self.id, k_from, k_to)),
             timeout=CATCHUP_REPLY_S,
             consolidation=zenoh.ConsolidationMode.NONE,  # every reply, not one per key
-            congestion_control=DROP,
         )
 
     def _caught_up(self, ke: str, data: bytes) -> None:
