@@ -19,7 +19,7 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
-__version__ = "0.1.0"
+from lmswarm._version import __version__  # a leaf: lmswarm.config stamps it in digests
 
 #: public name -> the module that defines it
 _PUBLIC: dict[str, str] = {

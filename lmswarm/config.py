@@ -18,41 +18,35 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+# every named choice is checked against its registry, which knows the names without importing
+# the implementations: this module imports nothing else of lmswarm
+from lmswarm import registry
+from lmswarm._version import __version__
+
 # one validation helper for every configuration; ConfigError and read_toml are also this
 # module's public names (the CLI catches ConfigError from any of them)
-from lmswarm.planning.methods import METHODS as _REGISTERED  # the methods' registry (live)
 from netem import validation
 from netem.validation import ConfigError, check, read_toml
 
-
-class _Methods(Sequence[str]):
-    """The valid ``planner.method`` values: the registered methods' names (a live, read-only
-    view), and any ``policy:pkg.module:fn``, registered when first asked for
-    (:func:`lmswarm.planning.policy.resolve`; a policy that cannot be loaded is a
-    :class:`ConfigError` naming why)."""
-
-    def __getitem__(self, i):
-        return _REGISTERED[i]
-
-    def __len__(self) -> int:
-        return len(_REGISTERED)
-
-    def __contains__(self, name: object) -> bool:
-        if isinstance(name, str) and name.startswith("policy:"):
-            from lmswarm.planning.policy import resolve
-
-            return resolve(name)
-        return name in _REGISTERED
-
-    def __iter__(self):
-        return iter(_REGISTERED)
-
-    def __repr__(self) -> str:
-        return repr(_REGISTERED)
+# the names of each choice (live, read-only views of lmswarm.registry): --method, --coordination,
+# ... and the study factors take their choices from here
+METHODS = registry.METHODS.choices
+RESAMPLERS = registry.RESAMPLERS.choices
+REFERENCES = registry.REFERENCES.choices
+COORDINATION = registry.COORDINATION.choices  # lmswarm.planning.coordination
+SEARCHES = registry.SEARCHES.choices  # planner.search: when no plan carries information
+ESTIMATORS = registry.ESTIMATORS.choices
+PREDICTORS = registry.PREDICTORS.choices
+COMPUTE = registry.COMPUTE.choices
+BEYOND_RANGE = registry.BEYOND_RANGE.choices
+NETEM_PRESETS = registry.NETEM_PRESETS.choices
+#: |U|, the number of actions (turn left, straight, turn right: lmswarm.model.dynamics.TURN)
+N_ACTIONS = 3
 
 
-#: the choices of ``--method`` and of the study's ``method`` factor
-METHODS: Sequence[str] = _Methods()
+def _check_choice(value: str, choices: Sequence[str], key: str) -> None:
+    """A :class:`ConfigError` naming ``key`` and the valid names unless ``value`` is one."""
+    check(value in choices, f"{key} must be one of {list(choices)}, not {value!r}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -113,10 +107,7 @@ class SeekerConfig:
         check(self.t_scale > 0, "seeker.t_scale must be > 0")
         check(self.gauss_sd > 0, "seeker.gauss_sd must be > 0")
         check(0 < self.fov_deg <= 180, "seeker.fov_deg must be in (0, 180]")
-        check(
-            self.beyond_range in ("silent", "noise"),
-            f"seeker.beyond_range must be 'silent' or 'noise', not {self.beyond_range!r}",
-        )
+        _check_choice(self.beyond_range, BEYOND_RANGE, "seeker.beyond_range")
 
     @property
     def fov(self) -> float:
@@ -173,23 +164,8 @@ class FilterConfig:
         check(self.bandwidth >= 0, "filter.bandwidth must be >= 0")
         check(0 <= self.lik_floor < 1e-3, "filter.lik_floor must be in [0, 1e-3)")
         check(0 <= self.recovery_p < 0.5, "filter.recovery_p must be in [0, 0.5)")
-        from lmswarm.estimation.reference import REFERENCES
-
-        check(
-            self.reference in REFERENCES,
-            f"filter.reference must be one of {list(REFERENCES)}, not {self.reference!r}",
-        )
-        from lmswarm.estimation.resampling import RESAMPLERS
-
-        check(
-            self.resampler in RESAMPLERS,
-            f"filter.resampler must be one of {sorted(RESAMPLERS)}, not {self.resampler!r}",
-        )
-
-
-COORDINATION = ("sequential", "independent", "joint", "jacobi", "colored")  # planning.coordination
-SEARCHES = ("detection", "soonest", "none")  # planner.search: when no plan carries information
-ESTIMATORS = ("rb", "exact")
+        _check_choice(self.reference, REFERENCES, "filter.reference")
+        _check_choice(self.resampler, RESAMPLERS, "filter.resampler")
 
 
 @dataclass(frozen=True, slots=True)
@@ -211,18 +187,9 @@ class PlannerConfig:
     tail: int = 0  # m: poses of straight flight scored after each plan's T (0: the paper's)
 
     def __post_init__(self) -> None:
-        check(
-            self.method in METHODS,
-            f"planner.method must be one of {list(METHODS)}, not {self.method!r}",
-        )
-        check(
-            self.coordination in COORDINATION,
-            f"planner.coordination must be one of {list(COORDINATION)}, not {self.coordination!r}",
-        )
-        check(
-            self.estimator in ESTIMATORS,
-            f"planner.estimator must be one of {list(ESTIMATORS)}, not {self.estimator!r}",
-        )
+        _check_choice(self.method, METHODS, "planner.method")
+        _check_choice(self.coordination, COORDINATION, "planner.coordination")
+        _check_choice(self.estimator, ESTIMATORS, "planner.estimator")
         check(
             isinstance(self.horizon, int) and 1 <= self.horizon <= 6, "planner.horizon must be 1..6"
         )
@@ -231,10 +198,7 @@ class PlannerConfig:
             "planner.mi_samples must be >= 1",
         )
         check(self.tie_tol >= 0, "planner.tie_tol must be >= 0")
-        check(
-            self.search in SEARCHES,
-            f"planner.search must be one of {list(SEARCHES)}, not {self.search!r}",
-        )
+        _check_choice(self.search, SEARCHES, "planner.search")
         check(
             isinstance(self.search_steps, int) and 1 <= self.search_steps <= 200,
             "planner.search_steps must be 1..200",
@@ -261,10 +225,7 @@ class CommsConfig:
 
     def __post_init__(self) -> None:
         check(isinstance(self.window, int) and 0 <= self.window <= 16, "comms.window must be 0..16")
-        check(
-            self.predict in ("shift", "straight", "none"),
-            f"comms.predict must be 'shift', 'straight' or 'none', not {self.predict!r}",
-        )
+        _check_choice(self.predict, PREDICTORS, "comms.predict")
 
     @property
     def key_bytes(self) -> bytes | None:
@@ -285,10 +246,7 @@ class TimingConfig:
     def __post_init__(self) -> None:
         check(self.tick_s > 0, "timing.tick_s must be > 0")
         check(self.deadline_s > 0, "timing.deadline_s must be > 0")
-        check(
-            self.compute in ("constant", "measured", "cpu"),
-            f"timing.compute must be 'constant', 'measured' or 'cpu', not {self.compute!r}",
-        )
+        _check_choice(self.compute, COMPUTE, "timing.compute")
         check(self.compute_s >= 0, "timing.compute_s must be >= 0")
 
 
@@ -365,10 +323,8 @@ class Scenario:
         )
         pl = self.planner
         if pl.coordination == "joint":
-            from lmswarm.model.dynamics import TURN
-
             # eq. 9 by brute force: up to |U|^T plans per agent, their product over the swarm
-            worst = (len(TURN) ** pl.horizon) ** self.scenario.agents
+            worst = (N_ACTIONS**pl.horizon) ** self.scenario.agents
             check(
                 worst <= pl.joint_max_candidates,
                 f"planner.coordination 'joint' with {self.scenario.agents} agents and horizon "
@@ -411,7 +367,6 @@ class Scenario:
         package version. Source edits within a version are caught by the callers that resume
         (:func:`lmswarm.experiments.cluster.code_digest`).
         """
-        from lmswarm import __version__
         from netem import load_netem
 
         d = self.to_dict()

@@ -83,6 +83,8 @@ queue) are deterministic and draw nothing.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 from netem.config import (
     DISTRIBUTIONS,
     PRESETS,
@@ -92,8 +94,27 @@ from netem.config import (
     RangeModel,
     load_netem,
 )
-from netem.link import COUNTER_NAMES, Delivery, LinkCounters, Netem
 from netem.validation import ConfigError
+
+if TYPE_CHECKING:
+    from netem.link import COUNTER_NAMES, Delivery, LinkCounters, Netem
+
+# the link model (numpy, scipy.special) is imported on first use: reading or checking a
+# configuration (a command line's --help, a scenario's validation) needs neither
+_LINK = ("COUNTER_NAMES", "Delivery", "LinkCounters", "Netem")
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LINK:
+        from netem import link
+
+        return getattr(link, name)
+    raise AttributeError(f"module 'netem' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LINK))
+
 
 __all__ = [
     "COUNTER_NAMES",

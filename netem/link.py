@@ -61,9 +61,6 @@ class LinkCounters:
     late: int = 0
     out_of_range: int = 0
 
-    def as_dict(self) -> dict[str, int]:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
-
 
 COUNTER_NAMES = tuple(f.name for f in fields(LinkCounters))
 

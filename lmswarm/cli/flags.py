@@ -18,9 +18,17 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from lmswarm.config import COORDINATION, METHODS, SEARCHES, ConfigError, Scenario, load_scenario
-from lmswarm.estimation.reference import REFERENCES
-from netem import PRESETS, load_netem
+from lmswarm.config import (
+    COORDINATION,
+    METHODS,
+    NETEM_PRESETS,
+    REFERENCES,
+    SEARCHES,
+    ConfigError,
+    Scenario,
+    load_scenario,
+)
+from netem import load_netem
 
 
 @dataclass(frozen=True, slots=True)
@@ -96,7 +104,7 @@ FLAGS: tuple[Flag, ...] = (
     Flag(
         "--netem",
         ("comms", "netem"),
-        f"link model: a preset ({', '.join(PRESETS)}) or a TOML file",
+        f"link model: a preset ({', '.join(NETEM_PRESETS)}) or a TOML file",
         metavar="PRESET|FILE",
     ),
     Flag(

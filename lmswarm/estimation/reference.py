@@ -27,10 +27,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lmswarm import config
 from lmswarm.config import PriorConfig
 from lmswarm.model.seeker import SeekerModel
 
-REFERENCES = ("none", "grid")
+REFERENCES = config.REFERENCES  # filter.reference (lmswarm.registry)
 
 
 @dataclass(frozen=True, slots=True)

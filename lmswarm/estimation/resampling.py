@@ -11,6 +11,9 @@ from collections.abc import Callable
 
 import numpy as np
 
+from lmswarm import registry
+from lmswarm.registry import Registry
+
 
 def normalize(lw: np.ndarray) -> np.ndarray:
     """Normalized weights ``W = exp(lw) / sum exp(lw)`` of log-weights ``lw : (..., N)``, along
@@ -61,18 +64,11 @@ def residual(W: np.ndarray, rng: np.random.Generator, M: int | None = None) -> n
     return np.sort(idx)
 
 
-RESAMPLERS: dict[str, Callable[..., np.ndarray]] = {
-    "systematic": systematic,
-    "stratified": stratified,
-    "multinomial": multinomial,
-    "residual": residual,
-}
+#: the schemes by name (``filter.resampler``): :data:`lmswarm.registry.RESAMPLERS` names the
+#: functions above
+RESAMPLERS: Registry[Callable[..., np.ndarray]] = registry.RESAMPLERS
 
 
 def get_resampler(name: str) -> Callable[..., np.ndarray]:
-    try:
-        return RESAMPLERS[name]
-    except KeyError:
-        raise ValueError(
-            f"unknown resampler {name!r}; valid: {', '.join(sorted(RESAMPLERS))}"
-        ) from None
+    """The scheme ``name``; a ``ValueError`` listing the valid names for another."""
+    return RESAMPLERS.get(name)

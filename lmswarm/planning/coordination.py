@@ -37,7 +37,7 @@ from lmswarm.model.dynamics import rollout
 from lmswarm.model.seeker import SeekerModel
 from lmswarm.planning.information import rb_information
 
-MODES = COORDINATION  # the names are validated in lmswarm.config
+MODES = COORDINATION  # lmswarm.registry.COORDINATION; validated in lmswarm.config
 # modes whose rounds depend on where the agents are
 GEOMETRIC = ("jacobi", "colored")
 

@@ -4,12 +4,18 @@ A :class:`Method` says everything the rest of the code asks about a method: its 
 ``planner.method`` value), its row label and the paper's reference row in Table 2, the belief
 (:class:`Belief`, built by a :class:`Filter`) its agents keep, how it plans (a callable on the
 agent core's :class:`Context`), and whether it searches for a first detection when none of
-its plans carries information (``planner.search``). ``config.METHODS``, the Table 2 command,
-the run recorder and the agent core read :data:`REGISTRY`; a new method is one
-:func:`register` call: here for a built-in one, or in the caller's own module for in-process
-runs (worker and swarm processes see only the methods registered here). This module imports
-nothing of lmswarm at import time (:mod:`lmswarm.config` validates ``planner.method`` against
-it): the planners import what they use when they run.
+its plans carries information (``planner.search``). The names live in
+:data:`lmswarm.registry.METHODS` (:data:`REGISTRY` here), which ``config.METHODS``, the Table 2
+command, the run recorder and the agent core read; a new method is
+
+* built in: a :class:`Method` constant here and its name in :data:`lmswarm.registry.METHODS`;
+* from an installed package: an entry point of the group ``lmswarm.methods`` naming the
+  package's :class:`Method` (every process, pool workers started with spawn included, finds it
+  in the package metadata: docs/registry.md);
+* in-process only: one :func:`register` call (seen by this process and the workers it forks,
+  not by spawned workers nor swarm processes).
+
+The planners import what they use when they run.
 
 Built in, in Table 2's order (section 5.2):
 
@@ -29,6 +35,8 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
+
+from lmswarm import registry
 
 if TYPE_CHECKING:
     from lmswarm.config import Scenario
@@ -129,53 +137,39 @@ class Method:
     coordinated: bool = False  # plans are conditioned on the peers' (planner.coordination)
 
 
-REGISTRY: dict[str, Method] = {}
-
-
-class _Names(Sequence[str]):
-    """The registered methods' names, in order: a live, read-only tuple-like view."""
-
-    def __getitem__(self, i):
-        return tuple(REGISTRY)[i]
-
-    def __len__(self) -> int:
-        return len(REGISTRY)
-
-    def __contains__(self, name: object) -> bool:
-        return name in REGISTRY
-
-    def __iter__(self):
-        return iter(tuple(REGISTRY))
-
-    def __repr__(self) -> str:
-        return repr(tuple(REGISTRY))
-
+#: every method by name: built in, from entry points, registered (:mod:`lmswarm.registry`)
+REGISTRY: registry.Registry[Method] = registry.METHODS
 
 #: ``config.METHODS``: the choices of ``--method`` and of the study's ``method`` factor
-METHODS: Sequence[str] = _Names()
+METHODS: Sequence[str] = REGISTRY.choices
 
 
 def register(method: Method) -> Method:
-    """Add ``method`` to :data:`REGISTRY` (its name must be new); returns it."""
-    if method.name in REGISTRY:
-        raise ValueError(f"planning method {method.name!r} is already registered")
-    REGISTRY[method.name] = method
-    return method
+    """Add ``method`` to :data:`REGISTRY` in this process (its name must be new); returns it."""
+    return REGISTRY.register(method.name, method)
 
 
 def unregister(name: str) -> None:
     """Remove a method added by :func:`register` (e.g. a test's toy method)."""
-    del REGISTRY[name]
+    REGISTRY.unregister(name)
 
 
 def get(name: str) -> Method:
-    """The registered method ``name`` (``planner.method`` is validated against the registry)."""
-    return REGISTRY[name]
+    """The method ``name`` (imported on first use); :class:`lmswarm.registry.UnknownName`
+    listing the valid names for another. An entry point must name a :class:`Method` of its
+    own name."""
+    m = REGISTRY.get(name)
+    if not isinstance(m, Method) or m.name != name:
+        raise TypeError(
+            f"planning method {name!r} must be a lmswarm.planning.methods.Method named "
+            f"{name!r}, not {m!r}"
+        )
+    return m
 
 
 def names() -> tuple[str, ...]:
-    """The registered methods' names, in registration (Table 2) order, now."""
-    return tuple(REGISTRY)
+    """The methods' names, in order (Table 2's, then entry points, then registered), now."""
+    return REGISTRY.names()
 
 
 # -- beliefs ---------------------------------------------------------------------------------
@@ -283,44 +277,39 @@ def _plan_search(c: Context, A: np.ndarray) -> int | None:
 
 
 # -- the built-in methods, in Table 2's order (the paper's values: 100 runs, end of run) -----
-register(Method("random", "random", plan_random, PARTICLES, (14.7725, 0.1237, 557.5756, 56.7275)))
-register(
-    Method(
-        "coverage",
-        "coverage of field offline",
-        plan_coverage,
-        PARTICLES,
-        (13.4732, 1.0593, 292.5080, 181.2276),
-    )
+# lmswarm.registry.METHODS names them (name "x" is the constant X here)
+RANDOM = Method("random", "random", plan_random, PARTICLES, (14.7725, 0.1237, 557.5756, 56.7275))
+COVERAGE = Method(
+    "coverage",
+    "coverage of field offline",
+    plan_coverage,
+    PARTICLES,
+    (13.4732, 1.0593, 292.5080, 181.2276),
 )
-register(
-    Method(
-        "iekf",
-        "Gaussian-noise IEKF",
-        receding_horizon(iekf_gain),
-        GAUSSIAN,
-        (14.7810, 0.1383, 555.8947, 54.0263),
-        coordinated=True,
-    )
+IEKF = Method(
+    "iekf",
+    "Gaussian-noise IEKF",
+    receding_horizon(iekf_gain),
+    GAUSSIAN,
+    (14.7810, 0.1383, 555.8947, 54.0263),
+    coordinated=True,
 )
-register(
-    Method(
-        "proposed",
-        "proposed",
-        receding_horizon(mutual_information),
-        PARTICLES,
-        (12.4540, 0.4812, 145.4161, 73.3486),
-        search=True,
-        coordinated=True,
-    )
+PROPOSED = Method(
+    "proposed",
+    "proposed",
+    receding_horizon(mutual_information),
+    PARTICLES,
+    (12.4540, 0.4812, 145.4161, 73.3486),
+    search=True,
+    coordinated=True,
 )
 
 
 def paper_table2() -> dict[str, tuple[float, float, float, float]]:
-    """The paper's Table 2 rows of the registered methods that have one, by method name."""
-    return {m.name: m.paper for m in REGISTRY.values() if m.paper is not None}
+    """The paper's Table 2 rows of the methods that have one, by method name."""
+    return {n: m.paper for n in names() if (m := get(n)).paper is not None}
 
 
 def labels(methods: Sequence[str] | None = None) -> dict[str, str]:
-    """Table 2's row label of each method (default: every registered one), by name."""
-    return {m: REGISTRY[m].label for m in (names() if methods is None else methods)}
+    """Table 2's row label of each method (default: every one), by name."""
+    return {m: get(m).label for m in (names() if methods is None else methods)}
