@@ -46,7 +46,8 @@ N_ACTIONS = 3
 
 def _check_choice(value: str, choices: Sequence[str], key: str) -> None:
     """A :class:`ConfigError` naming ``key`` and the valid names unless ``value`` is one."""
-    check(value in choices, f"{key} must be one of {list(choices)}, not {value!r}")
+    if value not in choices:  # (the names of entry points are read only then)
+        raise ConfigError(f"{key} must be one of {list(choices)}, not {value!r}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -395,7 +396,14 @@ class Scenario:
 
     @classmethod
     def from_toml(cls, path: str | Path) -> Scenario:
-        return cls.from_dict(read_toml(path, "scenario"), source=str(path))
+        """The scenario in the TOML file ``path``; a netem file it names (``comms.netem``, not a
+        preset) is relative to the scenario file, not to the working directory."""
+        sc = cls.from_dict(read_toml(path, "scenario"), source=str(path))
+        netem = sc.comms.netem
+        if netem not in NETEM_PRESETS and not Path(netem).is_absolute():
+            comms = dataclasses.replace(sc.comms, netem=str(Path(path).parent / netem))
+            sc = dataclasses.replace(sc, comms=comms)
+        return sc
 
 
 def _coerce(value: Any, default: Any, key: str) -> Any:

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Generic, TypeVar, overload
 
 from netem.config import PRESETS as _NETEM_PRESETS
+from netem.validation import ConfigError
 
 if TYPE_CHECKING:
     from importlib.metadata import EntryPoint
@@ -143,9 +144,11 @@ class Registry(Generic[T]):
             ep = self._entry_points()[name]
             try:
                 obj = ep.load()
-            except Exception as e:
-                e.add_note(f"loading {self.kind} {name!r} from entry point {ep.value!r}")
-                raise
+            except Exception as e:  # an installed package's mistake: one line, the cause chained
+                raise ConfigError(
+                    f"{self.kind} {name!r} (entry point {ep.value!r} of {self.group}) does not "
+                    f"load: {type(e).__name__}: {e}"
+                ) from e
         else:
             raise UnknownName(f"unknown {self.kind} {name!r}; valid: {', '.join(self.names())}")
         self._loaded[name] = obj

@@ -14,7 +14,6 @@ standalone library and :mod:`lmswarm` builds its validators on the same helper::
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
@@ -34,6 +33,8 @@ def check(cond: bool, msg: str) -> None:
 def read_toml(path: str | Path, what: str) -> dict[str, Any]:
     """The tables of the TOML file ``path`` (a ``what`` file, for the message); an unreadable
     or invalid file is a :class:`ConfigError`."""
+    import tomllib  # only where a file is read (a command line's --help reads none)
+
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")

@@ -68,6 +68,12 @@ def _fmt_summary(d: dict) -> str:
     )
 
 
+def _interrupted(saved: str) -> int:
+    """The one line of a resumable command stopped by Ctrl-C or SIGTERM: what is saved."""
+    print(f"\ninterrupted: {saved}; run the same command again to resume", file=sys.stderr)
+    return 130
+
+
 def _print_run(s: dict) -> None:
     """One run's summary line, its link counters, and its warnings (on stderr)."""
     print(_fmt_summary(s))
@@ -109,7 +115,7 @@ def cmd_simulate(a: argparse.Namespace) -> int:
 
 def cmd_montecarlo(a: argparse.Namespace) -> int:
     from lmswarm.experiments.montecarlo import run_montecarlo
-    from lmswarm.planning.methods import paper_table2
+    from lmswarm.planning import methods
 
     sc = build_scenario(a)
     if a.runs < 1:
@@ -126,12 +132,7 @@ def cmd_montecarlo(a: argparse.Namespace) -> int:
     try:
         s = run_montecarlo(sc, a.runs, a.seed, a.jobs, out, quiet=a.quiet)
     except KeyboardInterrupt:
-        print(
-            f"\ninterrupted: finished runs are saved in {out / 'runs'}; "
-            "run the same command again to resume",
-            file=sys.stderr,
-        )
-        return 130
+        return _interrupted(f"finished runs are saved in {out / 'runs'}")
     print()
     print(
         f"{'':24s}{'entropy mean':>14s}{'entropy sd':>12s}{'RMSE mean':>12s}{'RMSE sd':>10s}"
@@ -142,8 +143,8 @@ def cmd_montecarlo(a: argparse.Namespace) -> int:
         f"{s['rmse_mean']:12.2f}{s['rmse_sd']:10.2f}{s['crb_sqrt_mean']:11.2f}"
         f"{s['efficiency']:12.2f}"
     )
-    if p.method in (paper := paper_table2()):
-        e, es, r, rs = paper[p.method]
+    if (paper := methods.get(p.method).paper) is not None:  # the paper's Table 2 row
+        e, es, r, rs = paper
         print(f"{'paper ' + p.method:24s}{e:14.4f}{es:12.4f}{r:12.2f}{rs:10.2f}")
     comms = _fmt_comms(s)
     if comms:
@@ -240,13 +241,21 @@ def _check_runtime_args(a: argparse.Namespace) -> None:
             raise ConfigError(f"{flag} must be a finite number {'>' if strict else '>='} {lo:g}")
 
 
-def _harden(a: argparse.Namespace, conf, role: str, n: int, key: bytes | None) -> None:
+def _check_key_args(a: argparse.Namespace) -> None:
+    """The rules of the key flags (``_key_args``), for every command that takes them."""
+    if a.insecure and a.key_file:
+        raise ConfigError("--insecure and --key-file exclude each other")
+    if a.insecure and a.hardened:
+        raise ConfigError("--hardened needs a swarm key (it cannot go with --insecure)")
+
+
+def _harden(a: argparse.Namespace, conf, role: str, n: int) -> None:
+    """Mutual TLS and access control on ``conf`` with --hardened (the key rules are checked
+    by :func:`_run_key` before)."""
     if not a.hardened:
         if a.tls_dir:
             raise ConfigError("--tls-dir goes with --hardened")
         return
-    if key is None:
-        raise ConfigError("--hardened needs a swarm key (it cannot go with --insecure)")
     from agents.certs import CertError
     from agents.zconf import bad_endpoints, harden
 
@@ -266,9 +275,8 @@ def _run_key(a: argparse.Namespace, sc: Scenario) -> bytes | None:
     None with --insecure; a ConfigError if there is none."""
     from agents import keys
 
+    _check_key_args(a)
     if a.insecure:
-        if a.key_file:
-            raise ConfigError("--insecure and --key-file exclude each other")
         return None
     try:
         if a.key_file:
@@ -339,7 +347,7 @@ def cmd_world(a: argparse.Namespace) -> int:
     key = _run_key(a, sc)
     conf = _zconf(a)
     n = sc.scenario.agents
-    _harden(a, conf, "world", n, key)
+    _harden(a, conf, "world", n)
     bar = Progress(sc.scenario.n_steps + 1, label="ticks", quiet=a.quiet)
     from lmswarm.cli.recordings import world_sink
 
@@ -402,7 +410,7 @@ def cmd_agent(a: argparse.Namespace) -> int:
         raise ConfigError(f"--id must be in 0..{sc.scenario.agents - 1}")
     key = _run_key(a, sc)
     conf = _zconf(a)
-    _harden(a, conf, f"agent{a.id}", sc.scenario.agents, key)
+    _harden(a, conf, f"agent{a.id}", sc.scenario.agents)
     return agent_main(
         sc,
         a.seed,
@@ -424,10 +432,7 @@ def cmd_swarm(a: argparse.Namespace) -> int:
     _check_runtime_args(a)
     sc = build_scenario(a)  # validate everything here, before any process starts
     passthrough = scenario_argv(a)
-    if a.insecure and a.key_file:
-        raise ConfigError("--insecure and --key-file exclude each other")
-    if a.insecure and a.hardened:
-        raise ConfigError("--hardened needs a swarm key (it cannot go with --insecure)")
+    _check_key_args(a)
     try:
         key = (
             None
@@ -477,7 +482,7 @@ def cmd_watch(a: argparse.Namespace) -> int:
         raise ConfigError("--agents must be in 1..256")
     key = _run_key(a, sc)
     conf = _zconf(a)
-    _harden(a, conf, "watch", a.agents or sc.scenario.agents, key)
+    _harden(a, conf, "watch", a.agents or sc.scenario.agents)
     _graceful_sigterm()
     from lmswarm.cli.recordings import live_view
 
@@ -506,12 +511,7 @@ def cmd_table2(a: argparse.Namespace) -> int:
     try:
         summaries = run_table2(sc, a.runs, a.seed, a.jobs, out, methods, quiet=a.quiet)
     except KeyboardInterrupt:
-        print(
-            f"\ninterrupted: finished runs are saved under {out}; run the same command "
-            "again to resume",
-            file=sys.stderr,
-        )
-        return 130
+        return _interrupted(f"finished runs are saved under {out}")
     print()
     print(format_table(summaries))
     print(f"wrote {out}/table2.csv, fig2.png, fig3.png")
@@ -534,12 +534,7 @@ def cmd_study_run(a: argparse.Namespace) -> int:
     try:
         n = run_study(study, out, a.jobs, progress=not a.quiet, dask=a.dask)
     except KeyboardInterrupt:
-        print(
-            f"\ninterrupted: finished replicates are in {out}/study.sqlite; run the same "
-            "command again to resume",
-            file=sys.stderr,
-        )
-        return 130
+        return _interrupted(f"finished replicates are in {out}/study.sqlite")
     report_rows(out)
     print(f"{n} replicates run; wrote {out}/study.sqlite and {out}/report.md")
     return 0
@@ -621,7 +616,9 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--runs", type=int, default=100, help="runs per method (default 100)")
     p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes")
     p.add_argument(
-        "--methods", help=f"comma-separated subset of {','.join(METHODS)} (or policy:pkg.module:fn)"
+        "--methods",
+        help="comma-separated subset of the methods --method takes, or policy:pkg.module:fn "
+        "(default: all)",
     )
     p.set_defaults(func=cmd_table2)
     for name, func, helptext in (

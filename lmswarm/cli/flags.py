@@ -14,6 +14,7 @@ The table drives all three uses of a flag, so a new scenario flag is one new row
 from __future__ import annotations
 
 import argparse
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -53,7 +54,13 @@ class Flag:
         if self.target is None:
             return ""
         section, key = self.target
-        return f" (default: {getattr(getattr(Scenario(), section), key)})"
+        return f" (default: {getattr(getattr(_paper(), section), key)})"
+
+
+@functools.cache
+def _paper() -> Scenario:
+    """The paper scenario, built once for every flag's help (each command has every flag)."""
+    return Scenario()
 
 
 def _method(name: str) -> str:
@@ -68,11 +75,14 @@ def _method(name: str) -> str:
 FLAGS: tuple[Flag, ...] = (
     Flag("--scenario", None, "TOML scenario (default: the paper's)", metavar="FILE"),
     Flag("--seed", None, "root seed, an integer >= 0 (default 0)", int, default=0),
+    # METHOD, not {random,...}: a usage line (any bad flag) then lists no names, and so reads
+    # no entry points (importlib.metadata: 40 ms); the help lists them all
     Flag(
         "--method",
         ("planner", "method"),
-        "planning method, or policy:pkg.module:fn (a policy, docs/envs.md)",
+        "planning method: %(choices)s; or policy:pkg.module:fn (a policy, docs/envs.md)",
         _method,
+        metavar="METHOD",
         choices=METHODS,
     ),
     Flag(

@@ -4,7 +4,9 @@ atomic JSON.
 Shared by every command that runs seeded tasks (Monte Carlo runs, study replicates):
 
 * :func:`run_tasks` maps a worker over tasks in ``jobs`` processes, results handled in this
-  process in completion order;
+  process in completion order; the processes start with multiprocessing's default method
+  (``fork`` on Linux before Python 3.14), or the one named by the environment variable
+  ``LMSWARM_START_METHOD`` (``fork``, ``spawn`` or ``forkserver``);
 * :class:`Progress` is a one-line progress bar on stderr;
 * :func:`write_json` writes a result file atomically, as strict JSON.
 """
@@ -15,6 +17,7 @@ import contextlib
 import ctypes
 import json
 import math
+import multiprocessing
 import os
 import signal
 import sys
@@ -26,6 +29,10 @@ from pathlib import Path
 from typing import Any
 
 _PR_SET_PDEATHSIG = 1
+#: the environment variable naming the worker processes' start method (default: Python's)
+START_METHOD = "LMSWARM_START_METHOD"
+#: BLAS / OpenMP pools read their size when numpy is first imported
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 def die_with_parent(sig: int = signal.SIGTERM) -> None:
@@ -39,6 +46,32 @@ def _worker_init() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
     signal.signal(signal.SIGTERM, signal.SIG_DFL)  # not the parent's handler: SIGTERM ends it
     die_with_parent()
+    # One BLAS thread per worker (runs are parallel by process, the matrices small). A fresh
+    # interpreter (spawn, forkserver) that has not imported numpy yet reads the variables on
+    # its first import; a forked one has the parent's pool, already sized (the CLI sets the
+    # variables before numpy loads): threadpoolctl resizes it where installed.
+    for v in _THREAD_VARS:
+        os.environ.setdefault(v, "1")
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        return
+    threadpool_limits(1)
+
+
+def mp_context() -> multiprocessing.context.BaseContext:
+    """The start method of the worker processes: :data:`START_METHOD`'s, else Python's default.
+
+    A bad value is a :class:`lmswarm.config.ConfigError` (one line at the command line)."""
+    method = os.environ.get(START_METHOD, "")
+    if not method:
+        return multiprocessing.get_context()
+    valid = multiprocessing.get_all_start_methods()
+    if method not in valid:
+        from lmswarm.config import ConfigError
+
+        raise ConfigError(f"{START_METHOD} must be one of {valid}, not {method!r}")
+    return multiprocessing.get_context(method)
 
 
 def _interrupt(signum: int, frame: Any) -> None:
@@ -73,10 +106,10 @@ def run_tasks(
         return
     if not tasks:
         return
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    ctx = mp_context()
     main = threading.current_thread() is threading.main_thread()
     old = signal.signal(signal.SIGTERM, _interrupt) if main else None
-    ex = ProcessPoolExecutor(max_workers=jobs, initializer=_worker_init)
+    ex = ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_worker_init)
     try:
         pending = {ex.submit(worker, t) for t in tasks}
         while pending:

@@ -492,6 +492,14 @@ def plan_routes(
 
 
 _ROUTES: dict[tuple, np.ndarray] = {}
+_DIGEST: list = []  # [scenario, its digest]: the digest reads the netem file, once per scenario
+
+
+def _digest(scenario) -> str:
+    """``scenario.digest()``, computed once per scenario object (not on every tick)."""
+    if not _DIGEST or _DIGEST[0] is not scenario:
+        _DIGEST[:] = [scenario, scenario.digest()]
+    return _DIGEST[1]
 
 
 def mission_routes(scenario, seed: int, run: int, s0: np.ndarray) -> np.ndarray:
@@ -503,7 +511,7 @@ def mission_routes(scenario, seed: int, run: int, s0: np.ndarray) -> np.ndarray:
     """
     from lmswarm.model import streams
 
-    key = (scenario.digest(), int(seed), int(run))
+    key = (_digest(scenario), int(seed), int(run))
     if key not in _ROUTES:
         rng = streams.generator(seed, run, streams.SCENARIO, 1)
         routes, _ = plan_routes(

@@ -156,11 +156,13 @@ def unregister(name: str) -> None:
 
 def get(name: str) -> Method:
     """The method ``name`` (imported on first use); :class:`lmswarm.registry.UnknownName`
-    listing the valid names for another. An entry point must name a :class:`Method` of its
-    own name."""
+    listing the valid names for another. An entry point that does not load, or names anything
+    but a :class:`Method` of its own name, is a :class:`lmswarm.config.ConfigError`."""
     m = REGISTRY.get(name)
     if not isinstance(m, Method) or m.name != name:
-        raise TypeError(
+        from lmswarm.config import ConfigError
+
+        raise ConfigError(
             f"planning method {name!r} must be a lmswarm.planning.methods.Method named "
             f"{name!r}, not {m!r}"
         )
