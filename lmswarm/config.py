@@ -337,7 +337,7 @@ class Scenario:
     def agent_starts(self) -> list[tuple[float, float]]:
         """Start positions of the agents: the listed ones, then a ring around their mean."""
         sc = self.scenario
-        starts = [tuple(map(float, s)) for s in sc.starts[: sc.agents]]
+        starts = [(float(s[0]), float(s[1])) for s in sc.starts[: sc.agents]]
         if len(starts) < sc.agents:
             cx = sum(s[0] for s in sc.starts) / len(sc.starts)
             cy = sum(s[1] for s in sc.starts) / len(sc.starts)

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import argparse
 import functools
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -41,7 +41,7 @@ class Flag:
     help: str
     type: Callable[[str], Any] = str
     metavar: str | None = None
-    choices: tuple[str, ...] | None = None
+    choices: Sequence[str] | None = None  # a registry's live names (lmswarm.config)
     default: Any = None  # when not given; None: the scenario's value stands
 
     @property
