@@ -80,6 +80,7 @@ class Registry(Generic[T]):
         self.kind = kind
         self.group = group
         self._resolvers: dict[str, Ref] = dict(resolvers or {})
+        self._resolving: set[str] = set()
         self._builtin: dict[str, T | Ref] = dict(entries or {})
         self._plugins: dict[str, EntryPoint] | None = None  # read on first need
         self._added: dict[str, T] = {}
@@ -113,11 +114,15 @@ class Registry(Generic[T]):
 
     def _resolve(self, name: object) -> bool:
         """Register ``name`` through the resolver of its prefix, if it has one (True then)."""
-        if not isinstance(name, str):
-            return False
+        if not isinstance(name, str) or name in self._resolving:
+            return False  # (a resolver asking whether its name is known yet: not yet)
         for prefix, ref in self._resolvers.items():
             if name.startswith(prefix):
-                return bool(ref.load()(name)) and name in self._added
+                self._resolving.add(name)
+                try:
+                    return bool(ref.load()(name)) and name in self._added
+                finally:
+                    self._resolving.discard(name)
         return False
 
     def __iter__(self) -> Iterator[str]:

@@ -73,6 +73,26 @@ def test_register_adds_after_the_built_ins_and_unregister_removes_only_those():
         r.unregister("z")
 
 
+def test_a_resolver_registers_the_names_of_its_prefix_when_first_asked(tmp_path, monkeypatch):
+    _module(
+        tmp_path,
+        "reg_resolver",
+        "from test_registry_target import R\n"
+        "def resolve(name):\n"
+        "    if name not in R:  # asks the registry itself: not yet known\n"
+        "        R.register(name, name.upper())\n"
+        "    return True\n",
+    )
+    r = Registry("toy choice", {"a": 1}, resolvers={"dyn:": Ref("reg_resolver:resolve")})
+    target = type(sys)("test_registry_target")
+    target.R = r  # type: ignore[attr-defined]
+    monkeypatch.setitem(sys.modules, "test_registry_target", target)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    assert r.names() == ("a",) and "other:x" not in r
+    assert "dyn:x" in r and r.names() == ("a", "dyn:x")
+    assert r.get("dyn:y") == "DYN:Y"  # get resolves too (a fresh worker asks only get)
+
+
 def test_every_built_in_reference_resolves_to_its_named_object():
     from lmswarm.estimation import resampling
     from lmswarm.planning import methods
