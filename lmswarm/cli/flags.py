@@ -14,13 +14,22 @@ The table drives all three uses of a flag, so a new scenario flag is one new row
 from __future__ import annotations
 
 import argparse
-from collections.abc import Callable
+import functools
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from lmswarm.config import COORDINATION, METHODS, SEARCHES, ConfigError, Scenario, load_scenario
-from lmswarm.estimation.reference import REFERENCES
-from netem import PRESETS, load_netem
+from lmswarm.config import (
+    COORDINATION,
+    METHODS,
+    NETEM_PRESETS,
+    REFERENCES,
+    SEARCHES,
+    ConfigError,
+    Scenario,
+    load_scenario,
+)
+from netem import load_netem
 
 
 @dataclass(frozen=True, slots=True)
@@ -32,7 +41,7 @@ class Flag:
     help: str
     type: Callable[[str], Any] = str
     metavar: str | None = None
-    choices: tuple[str, ...] | None = None
+    choices: Sequence[str] | None = None  # a registry's live names (lmswarm.config)
     default: Any = None  # when not given; None: the scenario's value stands
 
     @property
@@ -45,7 +54,13 @@ class Flag:
         if self.target is None:
             return ""
         section, key = self.target
-        return f" (default: {getattr(getattr(Scenario(), section), key)})"
+        return f" (default: {getattr(getattr(_paper(), section), key)})"
+
+
+@functools.cache
+def _paper() -> Scenario:
+    """The paper scenario, built once for every flag's help (each command has every flag)."""
+    return Scenario()
 
 
 def _method(name: str) -> str:
@@ -60,11 +75,14 @@ def _method(name: str) -> str:
 FLAGS: tuple[Flag, ...] = (
     Flag("--scenario", None, "TOML scenario (default: the paper's)", metavar="FILE"),
     Flag("--seed", None, "root seed, an integer >= 0 (default 0)", int, default=0),
+    # METHOD, not {random,...}: a usage line (any bad flag) then lists no names, and so reads
+    # no entry points (importlib.metadata: 40 ms); the help lists them all
     Flag(
         "--method",
         ("planner", "method"),
-        "planning method, or policy:pkg.module:fn (a policy, docs/envs.md)",
+        "planning method: %(choices)s; or policy:pkg.module:fn (a policy, docs/envs.md)",
         _method,
+        metavar="METHOD",
         choices=METHODS,
     ),
     Flag(
@@ -96,7 +114,7 @@ FLAGS: tuple[Flag, ...] = (
     Flag(
         "--netem",
         ("comms", "netem"),
-        f"link model: a preset ({', '.join(PRESETS)}) or a TOML file",
+        f"link model: a preset ({', '.join(NETEM_PRESETS)}) or a TOML file",
         metavar="PRESET|FILE",
     ),
     Flag(

@@ -27,11 +27,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lmswarm import config
 from lmswarm.config import PriorConfig
 from lmswarm.estimation.resampling import normalize
 from lmswarm.model.seeker import SeekerModel
 
-REFERENCES = ("none", "grid")
+REFERENCES = config.REFERENCES  # filter.reference (lmswarm.registry)
 
 
 @dataclass(frozen=True, slots=True)
