@@ -167,6 +167,43 @@ class WorldProcess:
                 d.undeclare()
 
 
+class SessionError(Exception):
+    """The world's Zenoh session could not be opened (its message is one line for the CLI)."""
+
+
+def run_world(
+    conf: zenoh.Config,
+    sc: Scenario,
+    seed: int,
+    n: int,
+    swarm: str,
+    key: bytes | None,
+    *,
+    wire=None,
+    pace: str = "barrier",
+    period: float = 1.0,
+    wait_s: float = 30.0,
+    tick_timeout: float | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    sink_of: Callable[[WorldProcess], object] | None = None,
+) -> tuple[RunResult, object]:
+    """Open the world's session on ``conf``, run the mission and close everything; returns
+    its result and the sink ``sink_of(world)`` made (a live recording, or None). Raises
+    :class:`SessionError` when the session cannot be opened."""
+    sink = None
+    try:
+        with zenoh.open(conf) as session:
+            w = WorldProcess(session, sc, seed, n, swarm, key, wire=wire)
+            sink = sink_of(w) if sink_of is not None else None
+            try:
+                res = w.run(pace, period, wait_s, tick_timeout, progress=progress, sink=sink)
+            finally:
+                w.close()
+    except zenoh.ZError as e:
+        raise SessionError(str(e).split(" at /")[0].strip()) from None
+    return res, sink
+
+
 class _Abort(Exception):
     """The run cannot go on (no agents); its results are still written."""
 

@@ -334,11 +334,10 @@ def _write_run(res, sc: Scenario, out: Path, plot: bool, extra: dict | None = No
 
 
 def cmd_world(a: argparse.Namespace) -> int:
-    import zenoh
-
     from agents import stop
     from agents.keys import CHILD
-    from agents.world_proc import WorldProcess, format_run_counters
+    from agents.world_proc import SessionError, format_run_counters, run_world
+    from lmswarm.cli.recordings import world_sink
     from lmswarm.experiments.tasks import Progress
 
     stop.install()
@@ -349,8 +348,6 @@ def cmd_world(a: argparse.Namespace) -> int:
     n = sc.scenario.agents
     _harden(a, conf, "world", n)
     bar = Progress(sc.scenario.n_steps + 1, label="ticks", quiet=a.quiet)
-    from lmswarm.cli.recordings import world_sink
-
     tick_log = open(a.tick_log, "a", buffering=1) if a.tick_log else None  # noqa: SIM115
 
     def progress(k: int, _K: int) -> None:
@@ -358,20 +355,28 @@ def cmd_world(a: argparse.Namespace) -> int:
         if tick_log is not None:  # the tick that ends now, then the next one starts
             tick_log.write(f"{k + 1}\n")
 
-    sink = None
     try:
-        with zenoh.open(conf) as session:
-            w = WorldProcess(session, sc, a.seed, n, a.swarm, key, wire=_world_wire(a))
-            sink = world_sink(a.mcap, sc, w.world, n)  # --mcap: a live recording, or None
-            try:
-                res = w.run(a.pace, a.period, a.wait, a.tick_timeout, progress=progress, sink=sink)
-            finally:
-                w.close()
-                if tick_log is not None:
-                    tick_log.close()
-    except zenoh.ZError as e:
-        print(f"lmswarm world: cannot open the Zenoh session: {_first(e)}", file=sys.stderr)
+        res, sink = run_world(
+            conf,
+            sc,
+            a.seed,
+            n,
+            a.swarm,
+            key,
+            wire=_world_wire(a),
+            pace=a.pace,
+            period=a.period,
+            wait_s=a.wait,
+            tick_timeout=a.tick_timeout,
+            progress=progress,
+            sink_of=lambda w: world_sink(a.mcap, sc, w.world, n),  # --mcap: live, or None
+        )
+    except SessionError as e:
+        print(f"lmswarm world: cannot open the Zenoh session: {e}", file=sys.stderr)
         return 2
+    finally:
+        if tick_log is not None:
+            tick_log.close()
     sink and sink.close(res)
     s = res.summary()
     code = {"completed": 0, "aborted": 1, "interrupted": 130}[res.status]
