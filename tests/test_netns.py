@@ -3,8 +3,6 @@ pairs and a bridge, with a tbf rate cap on one link (benchmarks/netns_swarm.py).
 
 from __future__ import annotations
 
-import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -15,22 +13,10 @@ pytestmark = [pytest.mark.zenoh, pytest.mark.slow]
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
 
-def _namespaces_permitted() -> str | None:
-    """None if network namespaces can be made here, else why not."""
-    if os.geteuid() != 0:
-        return "network namespaces need root (CAP_NET_ADMIN)"
-    if not (shutil.which("ip") and shutil.which("tc")):
-        return "the ip and tc tools are missing"
-    name = f"lmsprobe{os.getpid()}"
-    r = subprocess.run(["ip", "netns", "add", name], capture_output=True, text=True, check=False)
-    if r.returncode != 0:
-        return f"ip netns add is not permitted here: {r.stderr.strip()}"
-    subprocess.run(["ip", "netns", "del", name], capture_output=True, check=False)
-    return None
-
-
 def test_swarm_across_namespaces_equals_the_loopback_run():
-    why = _namespaces_permitted()
+    from netns_radio import namespaces_permitted
+
+    why = namespaces_permitted()
     if why:
         pytest.skip(why)
     from netns_swarm import bench

@@ -131,30 +131,10 @@ class RunResult:
         return out
 
     def save(self, path: str | Path) -> None:
-        """Write every array to ``path`` (``.npz``) atomically."""
+        """Write every array to ``path`` (``.npz``) atomically (:meth:`load` reads it)."""
         path = Path(path)
         tmp = path.with_name(path.name + ".tmp.npz")
-        arrays = {
-            k: getattr(self, k)
-            for k in (
-                "states",
-                "est",
-                "cov",
-                "entropy",
-                "rmse",
-                "crb",
-                "plans",
-                "decision_s",
-                "fuse_s",
-                "tick_t",
-                "timeline",
-                "outcomes",
-                "particles",
-                "weights",
-                "target",
-            )
-            if getattr(self, k) is not None
-        }
+        arrays = {k: getattr(self, k) for k in _ARRAYS if getattr(self, k) is not None}
         np.savez_compressed(
             tmp,
             seed=self.seed,
@@ -165,6 +145,51 @@ class RunResult:
             **arrays,
         )
         tmp.replace(path)
+
+    @classmethod
+    def load(
+        cls, path: str | Path, scenario: Scenario, status: str = "completed", reason: str = ""
+    ) -> RunResult:
+        """The run :meth:`save` wrote to ``path``; ``scenario`` must be the one it was made
+        with (ValueError naming both digests otherwise: the file keeps only the digest)."""
+        path = Path(path)
+        with np.load(path) as z:
+            if str(z["digest"]) != scenario.digest():
+                raise ValueError(
+                    f"{path} was made with scenario digest {z['digest']}, this scenario's is "
+                    f"{scenario.digest()}: give the run's --scenario and flags"
+                )
+            a = {k: z[k] for k in z.files}
+        return cls(
+            seed=int(a["seed"]),
+            run=int(a["run"]),
+            scenario=scenario,
+            **{k: a.get(k) for k in _ARRAYS},
+            wall_s=float(a["wall_s"]),
+            counters=json.loads(str(a["counters_json"])) if "counters_json" in a else {},
+            status=status,
+            reason=reason,
+        )
+
+
+#: the arrays of a RunResult that :meth:`RunResult.save` writes (the optional ones when set)
+_ARRAYS = (
+    "states",
+    "est",
+    "cov",
+    "entropy",
+    "rmse",
+    "crb",
+    "plans",
+    "decision_s",
+    "fuse_s",
+    "tick_t",
+    "timeline",
+    "outcomes",
+    "particles",
+    "weights",
+    "target",
+)
 
 
 def summary_json(res: RunResult, extra: Mapping[str, Any] | None = None) -> dict[str, Any]:

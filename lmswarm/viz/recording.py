@@ -533,43 +533,10 @@ def load_run(folder: str | Path, sc: Scenario) -> RunResult:
     the status) by ``lmswarm simulate --out`` or ``lmswarm swarm``; ``sc`` must be the
     scenario it was made with (ValueError naming both digests otherwise)."""
     folder = Path(folder)
-    with np.load(folder / "result.npz") as z:
-        if str(z["digest"]) != sc.digest():
-            raise ValueError(
-                f"{folder / 'result.npz'} was made with scenario digest {z['digest']}, this "
-                f"scenario's is {sc.digest()}: give the run's --scenario and flags"
-            )
-        a = {k: z[k] for k in z.files}
     summary = folder / "summary.json"
     s = json.loads(summary.read_text()) if summary.exists() else {}
-    return RunResult(
-        seed=int(a["seed"]),
-        run=int(a["run"]),
-        scenario=sc,
-        **{
-            k: a[k]
-            for k in (
-                "states",
-                "est",
-                "cov",
-                "entropy",
-                "rmse",
-                "crb",
-                "plans",
-                "decision_s",
-                "outcomes",
-                "particles",
-                "weights",
-                "target",
-            )
-        },
-        wall_s=float(a["wall_s"]),
-        counters=json.loads(str(a["counters_json"])) if "counters_json" in a else {},
-        fuse_s=a.get("fuse_s"),
-        tick_t=a.get("tick_t"),
-        timeline=a.get("timeline"),
-        status=s.get("status", "completed"),
-        reason=s.get("reason", ""),
+    return RunResult.load(
+        folder / "result.npz", sc, s.get("status", "completed"), s.get("reason", "")
     )
 
 
