@@ -1,8 +1,9 @@
 """The Psi packet of eq. 13: what an agent broadcasts each tick.
 
 ``Psi = {quantized measurement z_k, state s_k, plan U_k}``. The measurement was taken at
-``state`` (its x, y and heading), so a receiver can evaluate its likelihood. The wire codec
-(msgpack, versioned, authenticated) comes with the netem layer.
+``state`` (its x, y and heading), so a receiver can evaluate its likelihood. Its bytes
+(msgpack, versioned, CRC or HMAC tag) are :mod:`lmswarm.wire.codec`'s, laid out in
+``docs/wire.md``.
 """
 
 from __future__ import annotations
