@@ -166,7 +166,8 @@ class AgentCore:
             self.outcome = self.model.quantize(z, float(self.s[2]))
             self._seen.add((self.id, self.k))
             self._pending.append((self.k, self.id, self.s[:3].copy(), self.outcome))
-            self._history.append((self.k, self.outcome, tuple(float(v) for v in self.s[:3])))
+            x, y, phi = float(self.s[0]), float(self.s[1]), float(self.s[2])
+            self._history.append((self.k, self.outcome, (x, y, phi)))
 
     def receive_bytes(self, data: bytes) -> Psi | None:
         """A packet off the wire: decoded strictly; a bad one is counted and dropped (None)."""
@@ -190,10 +191,10 @@ class AgentCore:
             self._seen.add((psi.sender, psi.tick))
             pose = np.asarray(psi.state[:3], dtype=float)
             self._pending.append((psi.tick, psi.sender, pose, int(psi.outcome)))
-        for t, o, pose in psi.window:
+        for t, o, wpose in psi.window:
             if (psi.sender, t) not in self._seen:
                 self._seen.add((psi.sender, t))
-                self._pending.append((t, psi.sender, np.asarray(pose, dtype=float), int(o)))
+                self._pending.append((t, psi.sender, np.asarray(wpose, dtype=float), int(o)))
                 self.recovered += 1
         last = self._last.get(psi.sender)
         if last is None or psi.tick > last.tick:
@@ -333,7 +334,7 @@ class AgentCore:
             self.id,
             self.k,
             self.outcome,
-            tuple(float(v) for v in self.s),
+            (float(self.s[0]), float(self.s[1]), float(self.s[2]), float(self.s[3])),
             self.plan,
             seq=self.seq - 1,
             window=window,

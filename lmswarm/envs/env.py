@@ -149,6 +149,7 @@ class SwarmEnv(ParallelEnv):
             before_K = self._clouds() if self.reward == "own" else None
             sim.step()
             if before_K is not None:
+                assert info_own is not None  # reward "own": before was taken too
                 info_own = info_own + self._own(before_K, self.K)
         H = sim.entropy[-1]  # (n,) each agent's entropy at the end of the tick(s) just run
         rmse = float(sim.rmse[-1])
@@ -157,6 +158,7 @@ class SwarmEnv(ParallelEnv):
             r = self._H - float(np.mean(H))
             rewards = {a: r for _, a in live}
         elif self.reward == "own":
+            assert info_own is not None  # the clouds before were taken
             rewards = {a: float(info_own[i]) for i, a in live}
         else:
             rewards = {a: -rmse if final else 0.0 for _, a in live}
@@ -179,6 +181,11 @@ class SwarmEnv(ParallelEnv):
         self.sim = self._twin = None
 
     # -- internals ------------------------------------------------------------------------------
+    def _live(self) -> Simulation:
+        """The episode's simulation (made by reset())."""
+        assert self.sim is not None, "reset() first"
+        return self.sim
+
     def _ids(self) -> list[tuple[int, str]]:
         return [(self._index[a], a) for a in self.agents]
 
@@ -200,7 +207,7 @@ class SwarmEnv(ParallelEnv):
         """Run the next tick on a copy, every agent on its method: the observations at each
         agent's decision, the masks and the expert actions."""
         self._seen = {}
-        self._twin = twin = self.sim._copy()
+        self._twin = twin = self._live()._copy()
         k = twin.k
         twin.step()
         self._expert = twin.record.plans[k, :, 0].astype(np.int64)
@@ -215,16 +222,18 @@ class SwarmEnv(ParallelEnv):
                 return _clip(int(a), mask, int(self._expert[i]))
             except (TypeError, ValueError):
                 pass  # not an action at all: refused below
-        return checked_action(a, mask, f"step: {agent} at tick {self.sim.k}")
+        return checked_action(a, mask, f"step: {agent} at tick {self._live().k}")
 
     def _fly(self, want: dict[int, int]) -> Simulation:
         """The simulation after this tick, every live agent flying ``want[i]``."""
-        k = self.sim.k
+        sim = self._live()
+        k = sim.k
         over = {i: a for i, a in want.items() if a != self._expert[i]}
         if not over:
+            assert self._twin is not None  # _look_ahead ran this tick
             return self._twin
         while True:
-            trial = self.sim._copy()
+            trial = sim._copy()
             trial.step(over)
             flown = trial.record.plans[k, :, 0]
             more = {i: a for i, a in want.items() if i not in over and flown[i] != a}
@@ -233,12 +242,19 @@ class SwarmEnv(ParallelEnv):
             over |= more
 
     def _clouds(self) -> list[tuple[np.ndarray, np.ndarray]]:
-        return [tuple(np.copy(v) for v in ag.belief.particles()) for ag in self.sim.agents]
+        out = []
+        for ag in self._live().agents:
+            cloud = ag.belief.particles()
+            assert cloud is not None  # reward "own" needs a particle belief (__init__ checks)
+            X, W = cloud
+            out.append((np.copy(X), np.copy(W)))
+        return out
 
     def _own(self, before: list[tuple[np.ndarray, np.ndarray]], k: int) -> np.ndarray:
         """Each agent's information from its own measurement of tick k, nats: KL(posterior ||
         prior) of that one measurement on its belief at the end of tick k - 1 (0: none)."""
-        rec, model = self.sim.record, self.sim.world.model
+        sim = self._live()
+        rec, model = sim.record, sim.world.model
         out = np.zeros(len(before))
         for i, (X, W) in enumerate(before):
             o = int(rec.outcomes[k, i])
@@ -255,12 +271,12 @@ class SwarmEnv(ParallelEnv):
         return out
 
     def _final_obs(self, i: int) -> tuple[dict[str, np.ndarray], np.ndarray]:
-        ag = self.sim.agents[i]
+        ag = self._live().agents[i]
         return observe(ag, self.particles), action_mask(ag)
 
     def _info(self, agent: str, rmse: float, entropy: float, mask=None) -> dict[str, Any]:
         i = self._index[agent]
-        final = self.sim.k > self.K
+        final = self._live().k > self.K
         return {
             "action_mask": self._seen[i][1] if mask is None else mask,
             "expert_action": -1 if final else int(self._expert[i]),

@@ -26,6 +26,8 @@ weights       (N,)         float64  ... and its normalized weights
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from gymnasium import spaces
 
@@ -50,7 +52,7 @@ def observation_space(sc: Scenario, particles: bool = False) -> spaces.Dict:
     n_outcomes = SeekerModel(sc.seeker, sc.quantizer, sc.prior).n_outcomes
     pose_lo = np.array([-INF, -INF, -np.pi])
     pose_hi = np.array([INF, INF, np.pi])
-    fields = {
+    fields: dict[str, spaces.Space[Any]] = {
         "pose": spaces.Box(low=pose_lo, high=pose_hi, dtype=np.float64),
         "fuel": _box(-INF, INF, (1,)),
         "tick": _box(0, K, (1,), np.int64),

@@ -125,7 +125,9 @@ def write_outputs(
     curves = {
         k: np.stack([c[name] for c in decoded]) for k, name in zip(CURVES, CURVE_NAMES, strict=True)
     }
-    np.savez_compressed(out / "curves.npz", runs=np.array([r["replicate"] for r in rows]), **curves)
+    runs = np.array([r["replicate"] for r in rows])
+    # mypy matches **curves against savez_compressed's allow_pickle: bool (the keys are CURVES)
+    np.savez_compressed(out / "curves.npz", runs=runs, **curves)  # type: ignore[arg-type]
     write_json(out / "summary.json", summary)
     from lmswarm.viz.plots import fig3
 

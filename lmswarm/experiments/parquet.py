@@ -113,7 +113,10 @@ def export_study(folder: str | Path, out: str | Path | None = None) -> tuple[Pat
     name = meta.get("name")
     factor_names = list(dict.fromkeys(k for f in factors.values() for k in f))
     reps: list[dict[str, Any]] = []
-    cell_col, rep_col, step_col, curve_cols = [], [], [], {"rmse": [], "entropy": [], "crb": []}
+    cell_col: list[str] = []
+    rep_col: list[int] = []
+    step_col: list[np.ndarray] = []
+    curve_cols: dict[str, list[np.ndarray]] = {"rmse": [], "entropy": [], "crb": []}
     for r in rows:
         f = factors.get(r["cell"]) or json.loads(r["factors_json"] or "{}")
         rep = {

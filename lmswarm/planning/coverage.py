@@ -416,7 +416,7 @@ def _tournament(fit: np.ndarray, m: int, size: int, rng: np.random.Generator) ->
 def _crossover(pa: np.ndarray, pb: np.ndarray, pc: float, rng: np.random.Generator):
     """Two-point crossover of pairs ``pa, pb : (m, n, K)``, cuts drawn per agent."""
     m, n, K = pa.shape
-    do = rng.random(m) < pc
+    do = rng.random((m,)) < pc  # (m,): a shape tuple, as m (from .shape) is untyped
     cuts = np.sort(rng.integers(0, K + 1, size=(m, n, 2)), axis=-1)
     pos = np.arange(K)
     seg = (pos >= cuts[..., :1]) & (pos < cuts[..., 1:]) & do[:, None, None]

@@ -30,7 +30,7 @@ Built in, in Table 2's order (section 5.2):
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, NamedTuple, Protocol, runtime_checkable
 
@@ -69,7 +69,7 @@ class Belief(Protocol):
     def particles(self) -> tuple[np.ndarray, np.ndarray] | None:
         """The cloud ``X : (N, 3)`` and its normalized weights ``W : (N,)``, or None (no cloud)."""
 
-    def counters(self) -> dict[str, int | float]:
+    def counters(self) -> Mapping[str, int | float]:
         """The filter's own counters (e.g. :data:`lmswarm.estimation.metrics.HEALTH`,
         ``resamples``)."""
 
@@ -222,9 +222,14 @@ def mutual_information(c: Context) -> Objective:
 
 def iekf_gain(c: Context) -> Objective:
     """The IEKF's predicted log-det reduction of its covariance (section 5.2.3)."""
-    from lmswarm.estimation.iekf import iekf_information
+    from lmswarm.estimation import iekf
 
-    return lambda fixed, keys, poses: iekf_information(c.belief, fixed, poses)
+    def gain(fixed: np.ndarray, keys: np.ndarray, poses: np.ndarray) -> np.ndarray:
+        belief = c.belief
+        assert isinstance(belief, iekf.IEKF)  # the objective of the method whose belief it is
+        return iekf.iekf_information(belief, fixed, poses)
+
+    return gain
 
 
 def receding_horizon(objective: Callable[[Context], Objective]) -> Callable[[Context], Plan]:

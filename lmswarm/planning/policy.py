@@ -154,14 +154,14 @@ def load(spec: str) -> Policy:
             raise PolicyError(f"policy {spec!r}: cannot import {module}: {e2}") from None
     except Exception as e:  # the user's module failed while importing
         raise PolicyError(f"policy {spec!r}: importing {module} failed: {e!r}") from None
-    fn = mod
+    fn: object = mod
     for part in attr.split("."):
         fn = getattr(fn, part, None)
         if fn is None:
             raise PolicyError(f"policy {spec!r}: {module} has no {attr}")
     if not callable(fn):
         raise PolicyError(f"policy {spec!r}: {module}.{attr} is not callable")
-    return fn  # type: ignore[return-value]
+    return fn
 
 
 def policy_method(name: str, fn: Policy) -> Method:

@@ -220,7 +220,9 @@ class Recorder:
         N = methods.get(sc.planner.method).belief.size(sc)
         return cls(n, sc.scenario.n_steps, sc.planner.horizon, N, timeline)
 
-    def measured(self, k: int, i: int, state: Sequence[float], outcome: int | None) -> None:
+    def measured(
+        self, k: int, i: int, state: np.ndarray | Sequence[float], outcome: int | None
+    ) -> None:
         """Agent i at s_k took measurement ``outcome`` (None: none this tick)."""
         self.states[k, i] = state
         if outcome is not None and outcome >= 0:
@@ -232,7 +234,12 @@ class Recorder:
         self.decision_s[k, i] = decision_s
 
     def estimated(
-        self, k: int, i: int, est: Sequence[float], cov: np.ndarray, fuse_s: Sequence[float]
+        self,
+        k: int,
+        i: int,
+        est: np.ndarray | Sequence[float],
+        cov: np.ndarray,
+        fuse_s: Sequence[float],
     ) -> None:
         self.est[k, i] = est
         self.cov[k, i] = np.reshape(cov, (2, 2))

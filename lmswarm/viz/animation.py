@@ -8,10 +8,14 @@ from __future__ import annotations
 import shutil
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from lmswarm.sim.record import RunResult
+
+if TYPE_CHECKING:
+    from matplotlib.patches import Ellipse
 
 SUFFIXES = (".gif", ".mp4")
 FRAME_MS = 100  # 10 frames per second
@@ -61,10 +65,12 @@ class _Frames:
         self.ests = [ax.plot([], [], "x", ms=6, mew=1.5, color=c)[0] for c in colors]
         r = res.target
         ax.plot([r[0]], [r[1]], "*", ms=12, color="k", label="emitter")
-        self.patch = None
+        self.patch: Ellipse | None = None
 
     def draw(self, k: int) -> np.ndarray:
         """Tick k as an RGB image ``(H, W, 3)`` uint8."""
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+
         res = self.res
         S, E = res.states, res.est
         for i, (line, head, est) in enumerate(zip(self.routes, self.heads, self.ests, strict=True)):
@@ -90,8 +96,10 @@ class _Frames:
         rm = float(res.rmse[k])
         K = res.rmse.shape[0] - 1
         self.ax.set_title(f"tick {k}/{K}   RMSE {rm:.1f}", fontsize="small")
-        self.fig.canvas.draw()
-        return np.asarray(self.fig.canvas.buffer_rgba())[..., :3].copy()
+        canvas = self.fig.canvas
+        assert isinstance(canvas, FigureCanvasAgg)  # animate() gives the figure an Agg canvas
+        canvas.draw()
+        return np.asarray(canvas.buffer_rgba())[..., :3].copy()
 
     def _cloud(self, k: int):
         """Agent 0's cloud at tick k: from the per-tick clouds, else the final one at K."""

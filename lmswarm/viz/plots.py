@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.patches import Ellipse
+from matplotlib.ticker import ScalarFormatter
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -99,7 +100,9 @@ def _zoom_half_width(cov: np.ndarray, area: float) -> float | None:
     return max(_ZOOM_SD * sd, _ZOOM_MIN_HALF)
 
 
-def _inset_bounds(center: np.ndarray, half: float, target: np.ndarray, area: float) -> list[float]:
+def _inset_bounds(
+    center: np.ndarray, half: float, target: np.ndarray, area: float
+) -> tuple[float, float, float, float]:
     """Axes-fraction bounds of the inset: lower right, unless it would hide the zoomed spot or
     the emitter, then upper right, then lower left (upper left holds the legend)."""
     lo, hi = _INSET_PAD_BOTTOM, 1.0 - _INSET_PAD - _INSET_SIZE
@@ -114,8 +117,8 @@ def _inset_bounds(center: np.ndarray, half: float, target: np.ndarray, area: flo
             for p in points
         )
         if not hidden:
-            return [x0, y0, _INSET_SIZE, _INSET_SIZE]
-    return [candidates[0][0], candidates[0][1], _INSET_SIZE, _INSET_SIZE]
+            return (x0, y0, _INSET_SIZE, _INSET_SIZE)
+    return (candidates[0][0], candidates[0][1], _INSET_SIZE, _INSET_SIZE)
 
 
 def _units(x: float) -> str:
@@ -148,7 +151,9 @@ def _zoom_inset(
             P[order, 1],
             c=W[order],
             cmap=sc.get_cmap() if sc is not None else "viridis",
-            norm=sc.norm if sc is not None else None,
+            # matplotlib's stubs type the norm property as the Norm ABC, scatter's norm= as its
+            # subclass Normalize; a scatter's PathCollection holds a Normalize
+            norm=sc.norm if sc is not None else None,  # type: ignore[arg-type]
             s=6,
             linewidths=0,
             alpha=0.8,
@@ -328,7 +333,14 @@ class RunMap:
         """The map of a run in memory."""
         sc = result.scenario
         return cls(
-            *(getattr(result, k) for k in _MAP_ARRAYS),
+            states=result.states,
+            particles=result.particles,
+            weights=result.weights,
+            est=result.est,
+            cov=result.cov,
+            target=result.target,
+            rmse=result.rmse,
+            crb=result.crb,
             seed=int(result.seed),
             area=sc.dynamics.area,
             method=sc.planner.method,
@@ -339,11 +351,19 @@ class RunMap:
         """The map of a run saved by ``RunResult.save`` (``.npz``), in an area of half-width
         ``area``, planned by ``method``."""
         with np.load(path) as z:
-            arrays = [z[k] for k in _MAP_ARRAYS]
-            return cls(*arrays, seed=int(z["seed"]), area=float(area), method=method)
-
-
-_MAP_ARRAYS = ("states", "particles", "weights", "est", "cov", "target", "rmse", "crb")
+            return cls(
+                states=z["states"],
+                particles=z["particles"],
+                weights=z["weights"],
+                est=z["est"],
+                cov=z["cov"],
+                target=z["target"],
+                rmse=z["rmse"],
+                crb=z["crb"],
+                seed=int(z["seed"]),
+                area=float(area),
+                method=method,
+            )
 
 
 def _map(result: RunResult | RunMap) -> RunMap:
@@ -370,6 +390,7 @@ def _result_panel(fig: Figure, ax: Axes, m: RunMap, title: str) -> None:
         cb = fig.colorbar(sc, ax=ax, shrink=0.8, pad=0.02)
         cb.set_label("particle weight", fontsize="small")
         cb.ax.tick_params(labelsize="x-small")
+        assert isinstance(cb.formatter, ScalarFormatter)  # a linear norm's colorbar ticks
         cb.formatter.set_powerlimits((-2, 2))
         cb.update_ticks()
 

@@ -243,11 +243,11 @@ class Recording:
             color=color,
         )
 
-    def _entity(self, t_ns: int, eid: str, k: int, meta: Mapping[str, Any] = (), **prims):
+    def _entity(self, t_ns: int, eid: str, k: int, meta: Mapping[str, Any] | None = None, **prims):
         M = self.M
         kv = [M.KeyValuePair(key="tick", value=str(k))] + [
             M.KeyValuePair(key=key, value=repr(float(v)) if isinstance(v, float) else str(v))
-            for key, v in dict(meta).items()
+            for key, v in dict(meta or {}).items()
         ]
         return M.SceneUpdate(
             entities=[
@@ -356,8 +356,9 @@ class Recording:
                 },
                 log_time=t_ns,
             )
-            if clouds is not None and clouds[i] is not None:
-                self._cloud(i, t_ns, *clouds[i])
+            cloud = clouds[i] if clouds is not None else None
+            if cloud is not None:
+                self._cloud(i, t_ns, *cloud)
         lines = [
             self._line(np.array(r), self._color(i), thickness=1.5)
             for i, r in enumerate(self.route)

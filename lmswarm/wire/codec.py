@@ -32,7 +32,7 @@ import hmac
 import math
 import struct
 import zlib
-from typing import Any
+from typing import Any, cast
 
 import msgpack
 
@@ -148,6 +148,7 @@ class Codec:
         elif self.key is not None:
             if type(check) is not bytes or len(check) != TAG_LEN:
                 raise PacketError("missing tag")
+            assert isinstance(expect, bytes)  # a key gives an HMAC tag (_check)
             if not hmac.compare_digest(check, expect):
                 raise PacketError("wrong tag")
         elif type(check) is not int or check != expect:
@@ -155,7 +156,7 @@ class Codec:
         seq, z, state, plan, window = body[3:8]
         _uint(seq, 2**32 - 1, "seq")
         outcome = None if z is None else self._z_in(z)
-        st = _floats(state, _STATE, "state")
+        st = cast("tuple[float, float, float, float]", _floats(state, _STATE, "state"))
         _pose_ok(st)
         if not math.isfinite(st[3]) or abs(st[3]) > 1e9:
             raise PacketError("state fuel out of range")
@@ -166,7 +167,7 @@ class Codec:
                 raise PacketError("plan action out of range")
         if type(window) is not list or len(window) > MAX_WINDOW:
             raise PacketError("window must be an array of at most 16 entries")
-        win = []
+        win: list[tuple[int, int, tuple[float, float, float]]] = []
         for e in window:
             if type(e) is not list or len(e) != 3:
                 raise PacketError("window entry must be [tick, z, pose]")
@@ -176,7 +177,7 @@ class Codec:
                 raise PacketError("window tick must precede the packet's tick")
             if wz is None:
                 raise PacketError("window z must not be nil")
-            p = _floats(pose, _POSE, "window pose")
+            p = cast("tuple[float, float, float]", _floats(pose, _POSE, "window pose"))
             _pose_ok(p)
             win.append((t, self._z_in(wz), p))
         return Psi(sender, tick, outcome, st, tuple(plan), seq=seq, window=tuple(win))

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -35,7 +35,7 @@ class Factor:
     doc: str
     apply: Apply
     structural: bool = False
-    choices: tuple[str, ...] = ()
+    choices: Sequence[str] = ()  # a registry's live view (lmswarm.config.METHODS)
     allow_inf: bool = False
 
     def check(self, value: Any) -> Any:

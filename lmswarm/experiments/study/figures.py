@@ -83,6 +83,7 @@ def _factor_plot(res: Results, f: str, path: Path) -> Path:
                     x[band], iv[band, 1], iv[band, 2], alpha=0.2, color=line.get_color()
                 )
         for r in res.references:
+            assert r.reference is not None  # res.references: the reference arms only
             v = stats.median_interval(_values(res, r, m))[0]
             if np.isfinite(v) and (v > 0 or not log):
                 ax.axhline(v, ls="--", lw=1, color=_REF_STYLE.get(r.reference, "0.5"), label=r.id)
@@ -119,6 +120,7 @@ def _curves_plot(res: Results, f: str, path: Path) -> Path:
             (line,) = ax.plot(k, q[1], lw=1.4, label=f"{f}={c.factors[f]}")
             ax.fill_between(k, q[0], q[2], alpha=0.15, color=line.get_color())
         for r in res.references:
+            assert r.reference is not None  # res.references: the reference arms only
             q = _quartiles(r.curves)
             if q is not None and all(r.factors.get(g) == v for g, v in gkey if g in r.factors):
                 ax.plot(

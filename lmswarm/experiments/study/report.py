@@ -159,7 +159,10 @@ def _provenance(res: Results, made_by: dict[str, Any]) -> list[str]:
         "step to the end (never: not by the last step; counted as K+1 in differences)",
         "- references: "
         + (
-            ", ".join(REFERENCE_DOC[r] for r in sorted({c.reference for c in res.references}))
+            ", ".join(
+                REFERENCE_DOC[r]
+                for r in sorted({c.reference for c in res.references if c.reference is not None})
+            )
             or "none"
         ),
         "",
@@ -197,7 +200,10 @@ def _findings(res: Results, rows: list[dict[str, Any]]) -> list[str]:
     perfect = any(r.reference == "perfect" for r in res.references)
     other, against = (res.reference_for, "`perfect`") if perfect else (res.twin, "the baseline")
     for metric in PAIRED:
-        worse, better, unresolved, same = [], [], [], []
+        worse: list[str] = []
+        better: list[str] = []
+        unresolved: list[str] = []
+        same: list[str] = []
         for c in res.grid:
             ref = other(c)
             if ref is None:
