@@ -159,12 +159,13 @@ class RunResult:
                     f"{path} was made with scenario digest {z['digest']}, this scenario's is "
                     f"{scenario.digest()}: give the run's --scenario and flags"
                 )
-            a = {k: z[k] for k in z.files}
+            a: dict[str, Any] = {k: z[k] for k in z.files}
+        arrays: dict[str, Any] = {k: a.get(k) for k in _ARRAYS}  # the optional ones None
         return cls(
             seed=int(a["seed"]),
             run=int(a["run"]),
             scenario=scenario,
-            **{k: a.get(k) for k in _ARRAYS},
+            **arrays,
             wall_s=float(a["wall_s"]),
             counters=json.loads(str(a["counters_json"])) if "counters_json" in a else {},
             status=status,
