@@ -457,9 +457,10 @@ class CellTables:
     def sample(self, loc: Located, anc: np.ndarray, U: np.ndarray) -> np.ndarray:
         """Outcomes drawn at each pose from particles ``anc : (S,)`` with uniforms ``U``.
 
-        ``U : (P, S, 3)``: detection with probability P(det | r); then, by inverse CDF, the
-        rss from N(m, sigma^2) given rss >= 0 and the relative bearing delta + w given
-        |delta + w| <= phi_fov (eqs. 4-8), quantized (eq. 20): O(1) per draw whatever L.
+        ``U : (P, S, 3)`` (or ``(1, S, 3)``: the same at every pose): detection with
+        probability P(det | r); then, by inverse CDF, the rss from N(m, sigma^2) given
+        rss >= 0 and the relative bearing delta + w given |delta + w| <= phi_fov (eqs.
+        4-8), quantized (eq. 20): O(1) per draw whatever L.
         Returns ``(P, S)`` ints (``L*L`` for no detection).
         """
         model, L = self.model, self.L

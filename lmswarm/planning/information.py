@@ -67,7 +67,10 @@ def _information(
     w = np.outer(wb, wr).ravel()
     NH = np.empty((*nd.shape, 2), dtype=np.result_type(nd, Hc))  # np.stack([nd, Hc], -1)
     NH[..., 0], NH[..., 1] = nd, Hc
-    side = np.matmul(W, NH)  # (P, S, 2): p_nd, E[H(Z | R)]
+    # (P, S, 2): p_nd, E[H(Z | R)]. The float32 weights are widened first (exactly) and the
+    # product taken in NH's type: what matmul's mixed-type call computes, without its
+    # casting buffers (W64 may be passed, the weights already widened)
+    side = np.matmul(W if W.dtype == NH.dtype else W.astype(NH.dtype), NH)
     pnd = np.clip(side[..., 0], 0.0, 1.0).astype(float)
     return -(np.matmul(mlogm, w).astype(float) + xlogy(pnd, pnd)) - side[..., 1]
 
@@ -144,36 +147,48 @@ def rb_information(
     C, M = keys.shape
     anc = systematic(W, rng, S)  # particles the conditioning symbols are drawn from
     fixed = np.asarray(fixed, dtype=float).reshape(-1, 3)
+    tree = prefix_tree(keys)
+    F = fixed.shape[0]
+    # every pose of the decision located at once, the fixed ones first, then each level's
+    # nodes (one row per distinct prefix): a particle's rows depend on its pose only
+    start = np.cumsum([F] + [n for n, *_ in tree])
+    nodes = [poses[first, j] for j, (_, first, _, _) in enumerate(tree)]
+    loc_all = tab.locate(X, np.concatenate([fixed, *nodes]))  # (F + nodes, N)
     # conditioning log-weights, one row per sample; with nothing fixed the rows are equal
     lw = np.log(np.maximum(W, 1e-300))[None, :]
-    if fixed.shape[0]:
+    if F:
         lw = np.repeat(lw, S, axis=0)
-        loc = tab.locate(X, fixed)  # (F, N)
-        zf = tab.sample(loc, anc, rng.random((fixed.shape[0], S, 3)))
+        loc = loc_all.take(slice(0, F))  # (F, N)
+        zf = tab.sample(loc, anc, rng.random((F, S, 3)))
         with np.errstate(divide="ignore"):
             lw += np.log(tab.lik(loc, zf)).sum(axis=0)
+    # the rows of every node, each level's rss nodes sliced from them below
+    Pr_all, Pb_all, nd_all, Hc_all = tab.rows(loc_all.take(slice(F, None)))
     # prefix tree over the candidates. A node's weights p(r | z_<j) depend only on its
     # parent's path, so they are formed once per parent: lw_par, W_par : (n_par, S, N)
     total = np.zeros(C)
     lw_par = lw[None]
     W_par = _normalize_rows(lw_par)
-    for j, (n_nodes, first, inv, par) in enumerate(prefix_tree(keys)):
-        loc = tab.locate(X, poses[first, j])  # (n, N)
-        cols = tab.reached(loc)
-        Pr, Pb, nd, Hc = tab.rows(loc, cols)
-        # I(R; Z_j | z_<j) = H(Z_j | z_<j) - E[H(Z_j | R) | z_<j], both under the cell rule
-        mi = _information(W_par[par], Pr, Pb, nd, Hc, tab.wr[cols], tab.wb)
-        total += mi.mean(axis=1)[inv]
-        if j + 1 < M:
-            if j + 1 == M - tail:
-                # the tail's symbols are conditioned on every TAIL_THIN-th sample (anc is
-                # systematic, so a stride of it is a systematic subsample: still unbiased)
-                anc, lw_par = anc[::TAIL_THIN], lw_par[:, ::TAIL_THIN]
-            U = rng.random((len(anc), 3))  # common random numbers across the nodes of step j
-            z = tab.sample(loc, anc, np.broadcast_to(U, (n_nodes, len(anc), 3)))
-            with np.errstate(divide="ignore"):
+    wb = tab.wb
+    with np.errstate(divide="ignore"):  # log 0 = -inf: a weight of 0
+        for j, (_, _, inv, par) in enumerate(tree):
+            at = slice(start[j] - F, start[j + 1] - F)
+            loc = loc_all.take(slice(start[j], start[j + 1]))  # (n, N)
+            cols = tab.reached(loc)
+            Pr, Pb, nd, Hc = Pr_all[at, :, cols], Pb_all[at], nd_all[at], Hc_all[at]
+            # I(R; Z_j | z_<j) = H(Z_j | z_<j) - E[H(Z_j | R) | z_<j], both under the rule
+            mi = _information(W_par[par], Pr, Pb, nd, Hc, tab.wr[cols], wb)
+            total += (np.add.reduce(mi, axis=1) / mi.shape[1])[inv]  # mi.mean(axis=1)
+            if j + 1 < M:
+                if j + 1 == M - tail:
+                    # the tail's symbols are conditioned on every TAIL_THIN-th sample (anc is
+                    # systematic, so a stride of it is a systematic subsample: unbiased)
+                    anc, lw_par = anc[::TAIL_THIN], lw_par[:, ::TAIL_THIN]
+                # common random numbers across the nodes of step j (broadcast over them)
+                U = rng.random((len(anc), 3))[None]
+                z = tab.sample(loc, anc, U)
                 lw_par = lw_par[par] + np.log(tab.lik(loc, z, nd))  # p(r | z_<=j), unnormalized
-            W_par = _normalize_rows(lw_par)
+                W_par = _normalize_rows(lw_par)
     return np.maximum(total, 0.0)
 
 
