@@ -219,3 +219,64 @@ def test_prefix_tree_is_np_unique_on_the_rows(joint):
         np.testing.assert_array_equal(inv, i.reshape(-1))
         np.testing.assert_array_equal(par, parent_of[f])
         parent_of = inv
+
+
+def _rb_level_by_level(model, X, W, fixed, keys, poses, S, rng, tail=0):
+    """rb_information as it was written before its poses were located at once: each level
+    located, its rows read and its uniforms broadcast on their own (the reference)."""
+    from lmswarm.estimation.resampling import systematic
+    from lmswarm.planning.information import (
+        TAIL_THIN,
+        _information,
+        _normalize_rows,
+        prefix_tree,
+    )
+
+    tab = model.tables("bounded")
+    C, M = keys.shape
+    anc = systematic(W, rng, S)
+    lw = np.log(np.maximum(W, 1e-300))[None, :]
+    if fixed.shape[0]:
+        lw = np.repeat(lw, S, axis=0)
+        loc = tab.locate(X, fixed)
+        zf = tab.sample(loc, anc, rng.random((fixed.shape[0], S, 3)))
+        with np.errstate(divide="ignore"):
+            lw += np.log(tab.lik(loc, zf)).sum(axis=0)
+    total, lw_par = np.zeros(C), lw[None]
+    W_par = _normalize_rows(lw_par)
+    for j, (n_nodes, first, inv, par) in enumerate(prefix_tree(keys)):
+        loc = tab.locate(X, poses[first, j])
+        cols = tab.reached(loc)
+        Pr, Pb, nd, Hc = tab.rows(loc, cols)
+        mi = _information(W_par[par], Pr, Pb, nd, Hc, tab.wr[cols], tab.wb)
+        total += mi.mean(axis=1)[inv]
+        if j + 1 < M:
+            if j + 1 == M - tail:
+                anc, lw_par = anc[::TAIL_THIN], lw_par[:, ::TAIL_THIN]
+            U = rng.random((len(anc), 3))
+            z = tab.sample(loc, anc, np.broadcast_to(U, (n_nodes, len(anc), 3)))
+            with np.errstate(divide="ignore"):
+                lw_par = lw_par[par] + np.log(tab.lik(loc, z, nd))
+            W_par = _normalize_rows(lw_par)
+    return np.maximum(total, 0.0)
+
+
+@pytest.mark.parametrize("seed, n_fixed, tail", [(0, 0, 0), (1, 3, 0), (2, 9, 2)])
+def test_rb_information_equals_its_level_by_level_form_bit_for_bit(seed, n_fixed, tail):
+    """Every pose of a decision located and its rows read in one call, then sliced per
+    level, gives the level-by-level estimate bit for bit (with earlier agents' poses and a
+    tail too): a particle's rows depend on its pose only, whichever path locate takes."""
+    X, W, s = _belief(seed)
+    A = all_sequences(3)
+    keys, states = A, rollout(s, A, SC.dynamics)
+    if tail:
+        from lmswarm.planning.horizon import with_tail
+
+        keys, states = with_tail(A, states, tail, SC.dynamics)
+    rng = np.random.default_rng(seed)
+    fixed = np.column_stack([rng.uniform(-200, 600, (n_fixed, 2)), rng.uniform(-3, 3, n_fixed)])
+    args = (SK, X, W, fixed, keys, states[..., :3], 16)
+    new = rb_information(*args, np.random.default_rng(5), tail=tail)
+    ref = _rb_level_by_level(*args, np.random.default_rng(5), tail=tail)
+    assert np.all(np.isfinite(new)) and new.max() > 0
+    np.testing.assert_array_equal(new, ref)
