@@ -454,18 +454,22 @@ class CellTables:
         sr, sb = self._Rd.take(loc.i), self._Bd.take(loc.j)
         return _clip(1.0 - sr * sb, 0.0, 1.0)
 
-    def sample(self, loc: Located, anc: np.ndarray, U: np.ndarray) -> np.ndarray:
+    def sample(
+        self, loc: Located, anc: np.ndarray, U: np.ndarray, nd: np.ndarray | None = None
+    ) -> np.ndarray:
         """Outcomes drawn at each pose from particles ``anc : (S,)`` with uniforms ``U``.
 
         ``U : (P, S, 3)`` (or ``(1, S, 3)``: the same at every pose): detection with
         probability P(det | r); then, by inverse CDF, the rss from N(m, sigma^2) given
         rss >= 0 and the relative bearing delta + w given |delta + w| <= phi_fov (eqs.
         4-8), quantized (eq. 20): O(1) per draw whatever L.
-        Returns ``(P, S)`` ints (``L*L`` for no detection).
+        Returns ``(P, S)`` ints (``L*L`` for no detection). ``nd`` is :meth:`no_detection`
+        of ``loc`` (or the ``nd`` of :meth:`rows`, the same values) when the caller has it.
         """
         model, L = self.model, self.L
         a_loc = loc.take((slice(None), anc))
-        det = U[..., 0] < 1.0 - self.no_detection(a_loc)
+        nd_a = self.no_detection(a_loc) if nd is None else nd.take(anc, axis=1)
+        det = U[..., 0] < 1.0 - nd_a
         m, lo = self._m_row.take(a_loc.i), self._lo_row.take(a_loc.i)  # the rows' m, delta
         delta, G0, G1 = (T.take(a_loc.j) for T in self._delta_row)
         s = model.cfg.sigma_rss
@@ -482,8 +486,7 @@ class CellTables:
         """
         L = self.L
         det = o < L * L
-        a = np.where(det, o // L, 0)[:, :, None]
-        b = np.where(det, o % L, 0)[:, :, None]
+        a, b = np.divmod(np.where(det, o, 0)[:, :, None], L)  # the cell (0, 0) for NO_DET
         pr = self._Rf.take((loc.i * L)[:, None, :] + a)  # (P, S, N)
         pb = self._Bf.take((loc.j * L)[:, None, :] + b)
         nd = self.no_detection(loc) if nd is None else nd

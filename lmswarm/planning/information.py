@@ -159,9 +159,10 @@ def rb_information(
     if F:
         lw = np.repeat(lw, S, axis=0)
         loc = loc_all.take(slice(0, F))  # (F, N)
-        zf = tab.sample(loc, anc, rng.random((F, S, 3)))
+        nd = tab.no_detection(loc)
+        zf = tab.sample(loc, anc, rng.random((F, S, 3)), nd)
         with np.errstate(divide="ignore"):
-            lw += np.log(tab.lik(loc, zf)).sum(axis=0)
+            lw += np.log(tab.lik(loc, zf, nd)).sum(axis=0)
     # the rows of every node, each level's rss nodes sliced from them below
     Pr_all, Pb_all, nd_all, Hc_all = tab.rows(loc_all.take(slice(F, None)))
     # prefix tree over the candidates. A node's weights p(r | z_<j) depend only on its
@@ -186,7 +187,7 @@ def rb_information(
                     anc, lw_par = anc[::TAIL_THIN], lw_par[:, ::TAIL_THIN]
                 # common random numbers across the nodes of step j (broadcast over them)
                 U = rng.random((len(anc), 3))[None]
-                z = tab.sample(loc, anc, U)
+                z = tab.sample(loc, anc, U, nd)
                 lw_par = lw_par[par] + np.log(tab.lik(loc, z, nd))  # p(r | z_<=j), unnormalized
                 W_par = _normalize_rows(lw_par)
     return np.maximum(total, 0.0)
