@@ -16,7 +16,6 @@ from lmswarm.planning import methods
 from lmswarm.planning.horizon import (
     best_response,
     candidate_plans,
-    coordinate_descent,
     information_objective,
     joint_optimum,
     random_action,
@@ -36,6 +35,19 @@ def test_candidates_are_feasible_from_safe_states(x, y, phi):
     A, states = candidate_plans(s, 3, DYN)
     assert len(A) >= 1
     assert feasible(states, DYN).all()
+
+
+def coordinate_descent(objective, candidates):
+    """Sequential allocation, centralized: agent i best-responds to the plans of agents
+    1..i-1 (eq. 14); ``candidates[i] = (A_i (C_i, T), states_i (C_i, T, 4))``. The cores run
+    the same step one agent at a time (lmswarm.planning.methods.plan_information)."""
+    fixed = np.empty((0, 3))
+    choice = []
+    for A, states in candidates:
+        c, _ = best_response(objective, fixed, A, states)
+        choice.append(c)
+        fixed = np.concatenate([fixed, states[c, :, :3]])
+    return choice
 
 
 def _cands(starts, T=2):

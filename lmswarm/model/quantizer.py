@@ -20,7 +20,7 @@ from lmswarm.model.rss import mean_rss
 
 
 def cell_rule(
-    edges: np.ndarray, max_nodes: int, step: int = 0, open_top: bool = False
+    edges: np.ndarray, max_nodes: float, step: int = 0, open_top: bool = False
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Representative cells ``lo, hi : (Q,)`` and weights ``w : (Q,)`` for sums over cells.
 
@@ -43,7 +43,7 @@ def cell_rule(
     body = n - 1 if open_top else n  # uniform cells
     width = (edges[body] - edges[0]) / body
     if step == 0:
-        x, w = np.polynomial.legendre.leggauss(max_nodes)
+        x, w = np.polynomial.legendre.leggauss(int(max_nodes))  # finite here: n > max_nodes
         t = 0.5 * body * (x + 1.0)
         wt = 0.5 * body * w  # sums to ``body``
     else:

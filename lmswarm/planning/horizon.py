@@ -39,7 +39,7 @@ def candidate_plans(s: np.ndarray, T: int, cfg: DynamicsConfig) -> tuple[np.ndar
     states = rollout(s, A, cfg)
     ok = feasible(states, cfg)
     if not ok.any():
-        ok = inside(states, cfg).all(axis=1)
+        ok = np.asarray(inside(states, cfg).all(axis=1))
     if not ok.any():
         ok[:] = True
     return A[ok], states[ok]
@@ -83,24 +83,6 @@ def best_response(
     """Index of the candidate maximizing the objective given fixed poses, and all values."""
     values = objective(fixed, A, states[..., :3])
     return int(np.argmax(values)), values
-
-
-def coordinate_descent(
-    objective: Objective,
-    candidates: Sequence[tuple[np.ndarray, np.ndarray]],
-) -> list[int]:
-    """Sequential allocation: agent i best-responds to the plans of agents 1..i-1 (eq. 14).
-
-    ``candidates[i] = (A_i (C_i, T), states_i (C_i, T, 4))``. Returns each agent's choice.
-    This is the centralized form; agent cores run the same step one agent at a time.
-    """
-    fixed = np.empty((0, 3))
-    choice = []
-    for A, states in candidates:
-        c, _ = best_response(objective, fixed, A, states)
-        choice.append(c)
-        fixed = np.concatenate([fixed, states[c, :, :3]])
-    return choice
 
 
 def joint_optimum(

@@ -42,6 +42,7 @@ if TYPE_CHECKING:
     from lmswarm.config import Scenario
     from lmswarm.model.seeker import SeekerModel
     from lmswarm.planning.coordination import Schedule
+    from lmswarm.planning.horizon import Objective
 
 
 @runtime_checkable
@@ -209,9 +210,6 @@ def plan_coverage(c: Context) -> Plan:
     return Plan((rest + (0,) * T)[:T])
 
 
-Objective = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
-
-
 def mutual_information(c: Context) -> Objective:
     """Eq. 12's conditional mutual information on the particle belief (planning cloud)."""
     from lmswarm.planning.horizon import information_objective
@@ -236,12 +234,17 @@ def receding_horizon(objective: Callable[[Context], Objective]) -> Callable[[Con
     """The receding-horizon planner (eqs. 9-15) maximizing ``objective(context)``."""
 
     def plan(c: Context) -> Plan:
-        return _plan_information(c, objective(c))
+        return plan_information(c, objective(c))
 
     return plan
 
 
-def _plan_information(c: Context, objective: Objective) -> Plan:
+def plan_information(c: Context, objective: Objective) -> Plan:
+    """The policy that runs for every receding-horizon method: with ``joint`` coordination
+    the joint optimum over every agent's candidates; else this agent's best response given
+    the poses its peers' plans fix (eq. 14), the detection search when no plan carries
+    information (``planner.search``), and the tie-break towards the estimate among plans
+    within ``planner.tie_tol`` nats of the best."""
     from lmswarm.planning.horizon import best_response, candidate_plans, joint_optimum, with_tail
 
     p, dyn = c.sc.planner, c.sc.dynamics
