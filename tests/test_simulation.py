@@ -169,3 +169,17 @@ def test_lockstep_drop_loses_exactly_the_chosen_packets():
     assert res.counters["missed_measurements"] == [0, 0, 0, K]
     assert res.counters["links"]["lost"] == K + 1
     assert res.counters["links"]["delivered"] == (K + 1) * 4 * 3 - (K + 1)
+
+
+def test_plan_scoring_with_a_gaussian_belief_records_nan():
+    """score_plans scores the plans on agent 0's particle cloud; the IEKF keeps none, so the
+    scores are NaN (it raised before: a study with plan_information and method iekf)."""
+    from lmswarm.config import Scenario
+    from lmswarm.sim.simulator import simulate
+
+    sc = Scenario().replace(
+        planner={"method": "iekf"}, scenario={"n_steps": 3, "agents": 2}, filter={"particles": 50}
+    )
+    res = simulate(sc, 0, score_plans=True)
+    assert len(res.counters["plan_information"]) == 3
+    assert np.isnan(res.counters["plan_information"]).all()

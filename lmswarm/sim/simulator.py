@@ -208,10 +208,9 @@ class Simulation:
         if k < K:
             self._tick_latency[k] = t_last - t0
             self._rounds[k] = agents[0].schedule.n_rounds
-            if self._score_plans:  # I(R; every plan of tick k) on agent 0's belief after it
-                cloud = agents[0].belief.particles()
-                assert cloud is not None, "score_plans needs a particle belief"
-                X, W = cloud
+            cloud = agents[0].belief.particles() if self._score_plans else None
+            if cloud is not None:  # I(R; every plan of tick k) on agent 0's belief after it
+                X, W = cloud  # (a Gaussian belief has no cloud: its ticks stay NaN)
                 args = (X, W, rec.states[k], rec.plans[k], self.scenario.dynamics)
                 self._plan_information[k] = swarm_information(world.model, *args, self._score_rng)
         if self._observe is not None:
