@@ -463,16 +463,19 @@ class _Run:
         their link heals; one that is back (its Back, :meth:`_present`) is put in the tick's
         order and the tick published with it, so it reports its final belief too."""
         w = self.w
-        if not self._absent_now() - self.reported:
+        # the agents waited for: absent now, until each reports the tick (one that is back
+        # is no longer absent, but its final belief is still to come) or the wait ends
+        waiting = self._absent_now() - self.reported
+        if not waiting:
             return
         t0 = time.monotonic()
         print(
             f"lmswarm world: the last tick waits up to {self.absent_s:g} s for the absent "
-            f"agents {sorted(self._absent_now() - self.reported)}",
+            f"agents {sorted(waiting)}",
             file=sys.stderr,
         )
         next_pub = 0.0
-        while self._absent_now() - self.reported and time.monotonic() - t0 < self.absent_s:
+        while waiting - self.reported and time.monotonic() - t0 < self.absent_s:
             back = (self.alive - self.silent) - self.order
             now = time.monotonic()
             if back or now >= next_pub:
