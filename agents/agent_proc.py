@@ -40,8 +40,8 @@ from collections.abc import Sequence
 import numpy as np
 import zenoh
 
+from agents import linger, stop
 from agents import protocol as P
-from agents import stop
 from agents.catchup import Gaps
 from agents.wire import WireCounter
 from lmswarm.config import Scenario
@@ -720,6 +720,7 @@ def main(
     """Run agent ``agent_id`` to the world's stop tick; returns the exit code. ``radio_conf``
     opens the radio plane's session of its own (else it shares ``conf``'s)."""
     name = f"lmswarm agent {agent_id}"
+    linger.for_this_process()  # no TCP link's close may block Zenoh's RX threads
     try:
         session = zenoh.open(conf)
     except zenoh.ZError as e:

@@ -25,8 +25,8 @@ from collections.abc import Callable
 import numpy as np
 import zenoh
 
+from agents import linger, stop
 from agents import protocol as P
-from agents import stop
 from lmswarm.config import Scenario
 from lmswarm.model.world import World
 from lmswarm.sim.record import Recorder, RunResult
@@ -191,6 +191,7 @@ def run_world(
     its result and the sink ``sink_of(world)`` made (a live recording, or None). Raises
     :class:`SessionError` when the session cannot be opened."""
     sink = None
+    linger.for_this_process()  # no TCP link's close may block Zenoh's RX threads
     try:
         with zenoh.open(conf) as session:
             w = WorldProcess(session, sc, seed, n, swarm, key, wire=wire)

@@ -7,9 +7,14 @@ Every peer holds a liveliness token, queries W every 50 ms and puts a 38-byte pa
 others subscribe to. The veth pair goes down for ``--down`` seconds: a0, on W's side, should
 keep receiving W's ticks. Prints a0's count every 0.5 s, one JSON line at the end.
 
-Measured here (2026-12): a0 received nothing from W from about 0.5 s after the link went down
-until it came back up. Without a0's queries, or without its puts towards side B, it did not
-stall. With gossip autoconnect on, it stalled with puts alone (fixed in agents.zconf).
+Measured here (2026-12), ``--fix none``: a0 received nothing from W from about 0.5 s after the
+link went down until it came back up. gdb on a0 and W during the stall: both of Zenoh's RX
+worker threads (``rx-0``, ``rx-1``: ``ZRuntime::RX`` has two) were in ``close()`` under
+``drop_glue::<LinkUnicastTcp>`` in ``TransportLinkUnicastUniversal::start_rx``: the lease of the
+links to b2 and b3 had expired, and Zenoh's TCP sockets have SO_LINGER on (10 s, a constant of
+the wheel), so closing one with unacknowledged data blocks until the link is back or 10 s pass.
+``--fix linger`` (``agents.linger``: SO_LINGER off on every TCP socket) and ``--fix rx`` (eight RX
+workers, ``ZENOH_RUNTIME``) each removed the stall: a0 got about 20 ticks/s throughout.
 """
 
 from __future__ import annotations
@@ -24,8 +29,11 @@ import time
 PEER = r"""
 import sys, time, zenoh
 from agents.zconf import make_config
-role, listen, rest = sys.argv[1], sys.argv[2], sys.argv[3:]
+from agents import linger
+fix, role, listen, rest = sys.argv[1], sys.argv[2], sys.argv[3], sys.argv[4:]
 DROP = zenoh.CongestionControl.DROP
+if fix == "linger":
+    linger.for_this_process()
 with zenoh.open(make_config([listen], rest, autoconnect=False)) as s:
     tok = s.liveliness().declare_token(f"alive/{role}")
     ls = s.liveliness().declare_subscriber("alive/**", lambda x: None, history=True)
@@ -54,6 +62,13 @@ with zenoh.open(make_config([listen], rest, autoconnect=False)) as s:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--down", type=float, default=5.0)
+    ap.add_argument(
+        "--fix",
+        choices=["none", "linger", "rx"],
+        default="none",
+        help="linger: SO_LINGER off on every TCP socket (agents.linger); rx: Zenoh's RX runtime "
+        "with 8 worker threads instead of 2 (ZENOH_RUNTIME)",
+    )
     a = ap.parse_args()
     sys.path.insert(0, os.path.dirname(__file__))
     from netns_radio import Sides, namespaces_permitted
@@ -66,7 +81,10 @@ def main() -> None:
         a_, b_ = s.links["control"].a, s.links["control"].b
         W, A0, A1 = f"tcp/{a_}:7447", f"tcp/{a_}:7450", f"tcp/{a_}:7451"
         B2, B3 = f"tcp/{b_}:7452", f"tcp/{b_}:7453"
-        py = [sys.executable, "-c", PEER]
+        py = [sys.executable, "-c", PEER, a.fix]
+        env = dict(os.environ)
+        if a.fix == "rx":
+            env["ZENOH_RUNTIME"] = "(rx: (worker_threads: 8))"
         wiring = [
             (A, "W", [W]),
             (A, "a0", [A0, W]),
@@ -80,7 +98,7 @@ def main() -> None:
                 out = subprocess.PIPE if role == "a0" else subprocess.DEVNULL
                 procs.append(
                     subprocess.Popen(
-                        ["ip", "netns", "exec", ns, *py, role, *eps], stdout=out, text=True
+                        ["ip", "netns", "exec", ns, *py, role, *eps], stdout=out, text=True, env=env
                     )
                 )
                 time.sleep(0.2)

@@ -56,18 +56,17 @@ def test_a_partition_of_half_the_swarm_on_the_shared_link_is_survived():
         spans = s["absent_agents"][i]
         assert spans[0]["from_tick"] >= 25 and spans[-1]["to_tick"] is not None, spans
     assert sum(s["caught_up"][2:]) > 0  # the rejoined agents fetched what they missed
-    # the healthy side keeps its pace: the median tick while 2 and 3 were cut off (two agents
-    # planning) within 1.5x of the clean run's (four agents). Known to fail: a Zenoh 1.10
-    # session stalls while a peer it sends to is unreachable, until the link is back
-    # (reproduced with bare sessions: benchmarks/zenoh_partition_stall.py; docs/radio.md)
-    during = tick_ms(s)["during_absence"]
+    # the healthy side keeps its pace: agents 0 and 1 are never dropped, and the median tick
+    # while 2 and 3 were cut off (two agents planning) is within 1.5x of the clean run's (four
+    # agents). It stalled until the link came back while a Zenoh link's close blocked its RX
+    # threads (SO_LINGER: agents/linger.py, benchmarks/zenoh_partition_stall.py)
     print({"clean": tick_ms(clean), "partition": tick_ms(s)})
-    healthy_dropped = {"0", "1"} & set(s["absent_agents"])
-    if healthy_dropped or during is None or during > 1.5 * tick_ms(clean)["all"]:
-        pytest.xfail(
-            f"the healthy side stalled: {tick_ms(s)} against {tick_ms(clean)}, "
-            f"dropped {sorted(healthy_dropped)}"
-        )
+    assert not {"0", "1"} & set(s["absent_agents"]), s["absent_agents"]
+    during = tick_ms(s)["during_absence"]
+    assert during is not None and during <= 1.5 * tick_ms(clean)["all"], (
+        tick_ms(s),
+        tick_ms(clean),
+    )
 
 
 def test_a_radio_outage_leaves_everyone_in_the_run():
@@ -78,8 +77,7 @@ def test_a_radio_outage_leaves_everyone_in_the_run():
         s = run_swarm(sides, N, ARGS, "tcp", (Fault(25, 5.0, "radio"),))
     _finished(s)
     assert any(s["missed_plans"]), s  # the packets across the cut link did not come
-    if s["absent_agents"]:  # the same Zenoh stall, on the radio session (docs/radio.md)
-        pytest.xfail(f"agents dropped during a radio outage: {s['absent_agents']}")
+    assert not s["absent_agents"], s["absent_agents"]  # nobody dropped from the run
 
 
 @pytest.mark.parametrize("radio", ["tcp", "udp"])

@@ -96,3 +96,53 @@ def test_the_world_never_races_when_no_agent_is_present(tmp_path):
     k = s["absent_agents"]["0"][0]["from_tick"]
     assert 0 < k < 200  # it stopped where the agents did, not at the end
     assert "nan" not in err.lower().replace("nonce", "")
+
+
+def test_no_zenoh_tcp_link_lingers_on_close():
+    """Zenoh 1.10 sets SO_LINGER 10 s on its TCP links, so the close of a link to a peer
+    behind a partition blocked one of its two RX threads until the link came back (two such
+    peers: no message from anyone was received). The world's and the agents' LingerOff turns
+    it off on every TCP socket of the process as it appears, links made later included."""
+    import os
+    import socket
+    import struct
+
+    import zenoh
+
+    from agents.commands import free_ports
+    from agents.linger import LingerOff, clear_linger
+    from agents.zconf import make_config
+
+    def lingering() -> list[int]:
+        out = []
+        for fd in os.listdir("/proc/self/fd"):
+            try:
+                s = socket.socket(fileno=os.dup(int(fd)))
+            except OSError:
+                continue
+            with s:
+                if s.type == socket.SOCK_STREAM and s.family == socket.AF_INET:
+                    opt = s.getsockopt(socket.SOL_SOCKET, socket.SO_LINGER, 8)
+                    if struct.unpack("ii", opt)[0]:
+                        out.append(int(fd))
+        return out
+
+    p1, p2, p3 = free_ports(3)
+    ep1 = f"tcp/127.0.0.1:{p1}"
+    with (
+        zenoh.open(make_config([ep1])),
+        zenoh.open(make_config([f"tcp/127.0.0.1:{p2}"], [ep1])),
+    ):
+        deadline = time.monotonic() + 5
+        while len(lingering()) < 2 and time.monotonic() < deadline:  # both ends of the link
+            time.sleep(0.02)
+        assert len(lingering()) >= 2  # Zenoh's own setting, which this guards against
+        assert clear_linger() >= 2 and not lingering()
+        with (
+            LingerOff(period_s=0.02) as guard,  # a link made while it runs
+            zenoh.open(make_config([f"tcp/127.0.0.1:{p3}"], [ep1])),
+        ):
+            deadline = time.monotonic() + 5
+            while guard.changed < 2 and time.monotonic() < deadline:
+                time.sleep(0.02)
+            assert guard.changed >= 2 and not lingering()
