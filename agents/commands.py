@@ -73,14 +73,16 @@ class Wiring:
 
 def loopback(n: int, scheme: str = "tcp", radio: str = "shared") -> Wiring:
     """Endpoints on 127.0.0.1 (``scheme`` ``tls`` for the hardened profile); ``radio``
-    ``tcp`` or ``udp`` gives each agent a radio plane endpoint of its own, ``multicast`` one
-    UDP multicast group on ``lo`` for all, ``shared`` none."""
+    ``tcp`` or ``udp`` gives each agent a radio plane endpoint of its own (``tcp`` is TLS in
+    the hardened profile), ``multicast`` one UDP multicast group on ``lo`` for all, ``shared``
+    none."""
     ports = free_ports(2 * n + 1)
     eps = [f"{scheme}/127.0.0.1:{p}" for p in ports[: n + 1]]
     if radio == "multicast":
         rad: tuple[str, ...] = (f"udp/224.0.0.224:{ports[n + 1]}#iface=lo",)
     elif radio in ("tcp", "udp"):
-        rad = tuple(f"{radio}/127.0.0.1:{p}" for p in ports[n + 1 :])
+        rad_scheme = "tls" if radio == "tcp" and scheme == "tls" else radio  # hardened: TLS
+        rad = tuple(f"{rad_scheme}/127.0.0.1:{p}" for p in ports[n + 1 :])
     else:
         rad = ()
     return Wiring(eps[0], tuple(eps[1:]), rad, radio == "multicast")

@@ -223,3 +223,99 @@ def test_hardened_stall_rejoins_and_catches_up_through_the_rules(tls, tmp_path):
     assert s["status"] == "completed" and "1" in s["rejoined_agents"], err
     assert s["caught_up"][1] > 0 and s["missed_measurements"][1] == 0
     assert s["silent_ticks"] == [0] * 4
+
+
+def test_the_access_rules_per_plane():
+    """On a radio plane of its own an agent may put only its Psi, on the control plane only
+    its report; the world and the observer are not on the radio plane; shared is both."""
+
+    def puts(a: dict) -> dict:
+        by_id = {r["id"]: r for r in a["rules"]}
+        return {
+            p["subjects"][0]: [
+                k
+                for r in p["rules"]
+                if "put" in by_id[r]["messages"] and by_id[r]["flows"] == ["ingress"]
+                for k in by_id[r]["key_exprs"]
+            ]
+            for p in a["policies"][1:]
+        }
+
+    k = f"lmswarm/{SW}"
+    assert puts(acl(SW, 2, "radio")) == {"agent0": [f"{k}/psi/0"], "agent1": [f"{k}/psi/1"]}
+    control = puts(acl(SW, 2, "control"))
+    assert control == {
+        "world": [f"{k}/tick"],
+        "watch": [],
+        "agent0": [f"{k}/report/0"],
+        "agent1": [f"{k}/report/1"],
+    }
+    with pytest.raises(ValueError, match="plane"):
+        acl(SW, 2, "air")
+
+
+def test_a_hardened_udp_radio_plane_admits_only_the_swarm():
+    """Agent 0's hardened UDP radio plane listening (user/password from the swarm key, only
+    radio keys): a session without credentials, or with agent 1's password of another key,
+    delivers nothing; agent 1's, derived from the swarm key, delivers psi/1 but not a tick."""
+    from agents.zconf import harden_udp_radio
+
+    key, other = b"the swarm key, 16+ bytes", b"not the swarm key, 16+"
+    ep = f"udp/127.0.0.1:{free_ports(1)[0]}"
+    got: list[str] = []
+    lock = threading.Lock()
+
+    def on(sample) -> None:
+        with lock:
+            got.append(str(sample.key_expr).split("/", 2)[2])
+
+    cases = [("no credentials", None, []), ("another key", other, []), ("agent 1", key, ["psi/1"])]
+    seen = {}
+    c0 = make_config([ep], autoconnect=False)
+    harden_udp_radio(c0, "agent0", 2, SW, key)
+    with zenoh.open(c0) as s0:
+        subs = [s0.declare_subscriber(P.key(SW, k), on) for k in ("psi/*", "tick")]
+        for label, k1, _ in cases:
+            with lock:
+                got.clear()
+            c1 = make_config([], [ep], autoconnect=False)
+            if k1 is not None:
+                harden_udp_radio(c1, "agent1", 2, SW, k1)
+                c1.insert_json5("access_control", '{"enabled": false}')  # the receiver's rules
+            with zenoh.open(c1) as s1:
+                time.sleep(0.5)  # the transport is up (or refused) by then
+                for k in ("psi/1", "tick"):
+                    s1.put(P.key(SW, k), b"x")
+                time.sleep(0.3)
+            with lock:
+                seen[label] = sorted(set(got))
+        for s in subs:
+            s.undeclare()
+    assert seen == {label: want for label, _, want in cases}
+
+
+@pytest.mark.parametrize("radio", ["tcp", "udp"])
+def test_the_hardened_swarm_runs_with_a_radio_plane_of_its_own(radio, tmp_path):
+    """lmswarm swarm --hardened --radio tcp (the radio plane over mutual TLS, its own access
+    rules) or udp (user/password from the swarm key): the run ends as the simulator's."""
+    import subprocess
+
+    from agents.commands import CLI
+    from lmswarm.config import Scenario
+    from lmswarm.sim.simulator import simulate
+
+    out = tmp_path / radio
+    argv = ["--agents", "3", "--steps", "8", "--particles", "60", "--seed", "0"]
+    r = subprocess.run(
+        [*CLI, "swarm", *argv, "--hardened", "--radio", radio, "--quiet", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert r.returncode == 0, r.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "completed" and "finished_agents" not in s
+    assert s["planes"]["radio"]["app_messages"] >= 3 * 9
+    sc = Scenario().replace(scenario={"agents": 3, "n_steps": 8}, filter={"particles": 60})
+    assert s["rmse"] == pytest.approx(float(simulate(sc, 0).rmse[-1]), rel=1e-9)

@@ -249,9 +249,9 @@ def _check_key_args(a: argparse.Namespace) -> None:
         raise ConfigError("--hardened needs a swarm key (it cannot go with --insecure)")
 
 
-def _harden(a: argparse.Namespace, conf, role: str, n: int) -> None:
+def _harden(a: argparse.Namespace, conf, role: str, n: int, plane: str = "shared") -> None:
     """Mutual TLS and access control on ``conf`` with --hardened (the key rules are checked
-    by :func:`_run_key` before)."""
+    by :func:`_run_key` before); ``plane``: the access rules of which (agents.zconf.acl)."""
     if not a.hardened:
         if a.tls_dir:
             raise ConfigError("--tls-dir goes with --hardened")
@@ -265,7 +265,7 @@ def _harden(a: argparse.Namespace, conf, role: str, n: int) -> None:
     if bad:
         raise ConfigError(f"--hardened needs tls/ endpoints, not {', '.join(bad)}")
     try:
-        harden(conf, role, n, a.swarm, a.tls_dir)
+        harden(conf, role, n, a.swarm, a.tls_dir, plane)
     except CertError as e:
         raise ConfigError(str(e)) from None
 
@@ -417,8 +417,9 @@ def cmd_agent(a: argparse.Namespace) -> int:
         raise ConfigError(f"--id must be in 0..{sc.scenario.agents - 1}")
     key = _run_key(a, sc)
     conf = _zconf(a)
-    _harden(a, conf, f"agent{a.id}", sc.scenario.agents)
-    radio_conf, wire = _radio(a)
+    split = bool(a.radio_listen or a.radio_connect)  # the control plane's rules only
+    _harden(a, conf, f"agent{a.id}", sc.scenario.agents, "control" if split else "shared")
+    radio_conf, wire = _radio(a, f"agent{a.id}", sc.scenario.agents, key)
     return agent_main(
         sc,
         a.seed,
@@ -444,24 +445,34 @@ def _world_wire(a: argparse.Namespace):
     return WireCounter({"control": (ports(a.listen), ports(a.connect))})
 
 
-def _radio(a: argparse.Namespace):
+def _radio(a: argparse.Namespace, role: str, n: int, key: bytes | None):
     """The radio plane's Zenoh config (None: it shares the control plane's session) and the
-    per-plane wire counter (:mod:`agents.wire`)."""
+    per-plane wire counter (:mod:`agents.wire`). With --hardened the radio plane is hardened
+    too: mutual TLS on ``tls/`` endpoints, or user/password from the swarm key on unicast
+    ``udp/`` ones, with the radio plane's access rules (:mod:`agents.zconf`)."""
     from agents.wire import WireCounter, port_of
-    from agents.zconf import make_config
+    from agents.zconf import harden, harden_udp_radio, make_config, radio_kind
 
     def ports(eps: list[str]) -> set[int]:
-        return {p for e in eps if e.startswith("tcp/") and (p := port_of(e)) is not None}
+        return {p for e in eps if e.startswith(("tcp/", "tls/")) and (p := port_of(e)) is not None}
 
     control = (ports(a.listen), ports(a.connect))
     if not (a.radio_listen or a.radio_connect):
         return None, WireCounter({"shared": control})
+    kind = None
     if a.hardened:
-        raise ConfigError("--hardened covers one plane: it cannot go with --radio-listen yet")
+        try:
+            kind = radio_kind([*a.radio_listen, *a.radio_connect])
+        except ValueError as e:
+            raise ConfigError(str(e)) from None
     try:
         conf = make_config(a.radio_listen, a.radio_connect, autoconnect=False)
     except Exception as e:  # zenoh reports bad endpoints as plain exceptions
         raise ConfigError(f"radio plane: {_first(e)}") from None
+    if kind == "tls":
+        harden(conf, role, n, a.swarm, a.tls_dir, plane="radio")
+    elif kind == "udp" and key is not None:  # --hardened has a key (_check_key_args)
+        harden_udp_radio(conf, role, n, a.swarm, key)
     radio = (ports(a.radio_listen), ports(a.radio_connect))
     planes = {"control": control, "radio": radio} if any(radio) else {"control": control}
     return conf, WireCounter(planes)  # a UDP radio plane has no kernel counters
@@ -475,8 +486,11 @@ def cmd_swarm(a: argparse.Namespace) -> int:
     sc = build_scenario(a)  # validate everything here, before any process starts
     passthrough = scenario_argv(a)
     _check_key_args(a)
-    if a.hardened and a.radio != "shared":
-        raise ConfigError("--hardened covers one plane: it cannot go with --radio yet")
+    if a.hardened and a.radio == "multicast":
+        raise ConfigError(
+            "--hardened cannot go with --radio multicast (Zenoh's multicast transport "
+            "authenticates no peer): use --radio tcp or udp"
+        )
     try:
         key = (
             None
@@ -711,8 +725,9 @@ def make_parser() -> argparse.ArgumentParser:
                 metavar="ENDPOINT",
                 help="the radio plane (Psi packets and their catch-up) on a Zenoh session of "
                 "its own, listening here: tcp/, udp/ or a udp/ multicast group "
-                "(udp/224.0.0.224:7450#iface=eth1); repeatable (default: the radio plane "
-                "shares the control plane's session and endpoints)",
+                "(udp/224.0.0.224:7450#iface=eth1), with --hardened tls/ or unicast udp/; "
+                "repeatable (default: the radio plane shares the control plane's session and "
+                "endpoints)",
             )
             p.add_argument(
                 "--radio-connect",
@@ -728,7 +743,8 @@ def make_parser() -> argparse.ArgumentParser:
                 choices=("shared", "tcp", "udp", "multicast"),
                 default="shared",
                 help="the radio plane: on the control plane's session (shared, the default) "
-                "or a session of its own over TCP, UDP unicast or a UDP multicast group on lo",
+                "or a session of its own over TCP (TLS with --hardened), UDP unicast or a UDP "
+                "multicast group on lo",
             )
             _key_args(p)
         else:
