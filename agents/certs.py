@@ -24,8 +24,9 @@ class CertError(ValueError):
 
 def roles(n_agents: int) -> list[str]:
     """The roles of a swarm of ``n_agents``, the certificates' common names: the world, the
-    agents and the read-only observer (``lmswarm watch``)."""
-    return ["world", *(f"agent{i}" for i in range(n_agents)), "watch"]
+    agents, the read-only observer (``lmswarm watch``) and ``lmswarm swarm``'s launcher (it
+    tells the world when an agent's process exits)."""
+    return ["world", *(f"agent{i}" for i in range(n_agents)), "watch", "launcher"]
 
 
 def _openssl(*args: str, cwd: Path) -> None:

@@ -5,12 +5,14 @@ has a swarm key (fresh and random unless given), handed to the children in their
 only. Ctrl-C or SIGTERM stops every child (SIGTERM, then SIGKILL after a grace period; the
 world writes what it has); children ignore SIGINT (the launcher decides), and get SIGTERM if
 the launcher dies (PR_SET_PDEATHSIG). A child that exits abnormally is reported; the run goes
-on if it was an agent (the world drops it) and the launcher exits non-zero at the end.
+on if it was an agent (the world drops it, and :class:`ExitNotice` tells it not to wait for
+it) and the launcher exits non-zero at the end.
 """
 
 from __future__ import annotations
 
 import atexit
+import contextlib
 import os
 import shutil
 import signal
@@ -78,6 +80,85 @@ class Children:
                 p.wait()
 
 
+def exit_code(rc: int) -> int:
+    """A child's return code as an exit status: ``-SIG`` (killed by a signal) is 128 + SIG."""
+    return min(128 - rc if rc < 0 else rc, 255)
+
+
+class ExitNotice:
+    """Tells the world, over the control plane, that an agent's process exited, so that it
+    stops waiting for it (a lost liveliness token looks the same for a killed agent and for
+    one cut off by a partition). The session opens at the first exit only (a run where no
+    agent dies has no extra member); it connects to the world, learns the run's nonce from an
+    authentic tick, and puts a sealed :class:`agents.protocol.Exited` per exited agent on
+    ``exit`` every REPEAT_S (the world takes each once) until the world is done. With
+    ``hardened`` it is the ``launcher`` member (its certificate, the access rules)."""
+
+    REPEAT_S = 0.5
+
+    def __init__(self, world: str, swarm: str, key: bytes | None, n: int, tls_dir: str | None):
+        self.world, self.swarm, self.key, self.n, self.tls_dir = world, swarm, key, n, tls_dir
+        self.codes: dict[int, int] = {}
+        self.nonce: bytes | None = None
+        self.session = None
+        self.pub = None
+        self.next_put = 0.0
+        self.failed = False
+
+    def exited(self, i: int, rc: int) -> None:
+        self.codes.setdefault(i, exit_code(rc))
+        if self.session is None and not self.failed:
+            self._open()
+
+    def _open(self) -> None:
+        import zenoh
+
+        from agents import protocol as P
+        from agents.zconf import harden, make_config
+
+        try:
+            conf = make_config(connect=[self.world], autoconnect=False)
+            if self.tls_dir is not None:
+                harden(conf, "launcher", self.n, self.swarm, self.tls_dir)
+            self.session = zenoh.open(conf)
+        except (certs.CertError, zenoh.ZError) as e:
+            self.failed = True
+            print(f"lmswarm swarm: cannot tell the world an agent exited: {e}", file=sys.stderr)
+            return
+        ke = P.key(self.swarm, "tick")
+        sealer = P.Sealer(self.key)
+
+        def on_tick(sample) -> None:  # a Zenoh thread: never raise
+            data = sample.payload.to_bytes()
+            try:
+                nonce = sealer.read(data, (P.Tick,)).nonce
+                sealer.open(ke, data, (P.Tick,), nonce=nonce)  # authentic, of this run
+            except P.MessageError:
+                return
+            self.nonce = nonce
+
+        self.sub = self.session.declare_subscriber(ke, on_tick)
+        self.pub = self.session.declare_publisher(P.key(self.swarm, "exit"))
+
+    def poll(self) -> None:
+        """Put the notices that are due (called from the launcher's loop)."""
+        from agents import protocol as P
+
+        if self.pub is None or self.nonce is None or time.monotonic() < self.next_put:
+            return
+        self.next_put = time.monotonic() + self.REPEAT_S
+        ke = P.key(self.swarm, "exit")
+        sealer = P.Sealer(self.key, self.nonce)
+        for i, code in sorted(self.codes.items()):
+            self.pub.put(sealer.seal(ke, P.Exited(i, code)))
+
+    def close(self) -> None:
+        if self.session is not None:
+            with contextlib.suppress(Exception):
+                self.session.close()
+            self.session = None
+
+
 def hardened_dir(n_agents: int) -> Path:
     """A private folder (mode 700, removed at exit) with a fresh CA's certificates for the
     world, ``n_agents`` agents and the observer; the CA's key is gone once they are signed."""
@@ -138,6 +219,7 @@ def run_swarm(
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     failed: list[str] = []
+    notice = ExitNotice(wiring.world, swarm, key, n_agents, tls_dir if hardened else None)
     try:
         kids.spawn(
             "world",
@@ -180,11 +262,14 @@ def run_swarm(
                     reported.add(name)
                     failed.append(name)
                     print(f"lmswarm swarm: {name} exited with code {rc}", file=sys.stderr)
+                    if wrc is None:  # the world stops waiting for it
+                        notice.exited(int(name.split()[1]), rc)
             if wrc is not None:
                 if wrc != 0:
                     print(f"lmswarm swarm: the world exited with code {wrc}", file=sys.stderr)
                     return 130 if wrc == 130 else 1
                 break
+            notice.poll()
             time.sleep(0.05)
         # the world is done: agents got its stop tick and leave by themselves
         end = time.monotonic() + 5.0
@@ -202,6 +287,7 @@ def run_swarm(
         )
         return 130
     finally:
+        notice.close()
         kids.stop()
         for s, h in old.items():
             signal.signal(s, h)

@@ -231,6 +231,19 @@ class Back(Message):
 
 
 @dataclass(frozen=True, slots=True)
+class Exited(Message):
+    """From ``lmswarm swarm``'s launcher: agent ``i``'s process exited with ``code`` (its exit
+    status, or 128 + the signal that ended it), so the world stops waiting for it (a lost
+    token alone cannot tell a killed agent from one cut off by a partition)."""
+
+    i: int
+    code: int
+
+    KIND: ClassVar[int] = 10
+    SCHEMA: ClassVar[tuple] = (_AGENT, _uint(255))
+
+
+@dataclass(frozen=True, slots=True)
 class Report(Message):
     """Agent ``i`` at the end of tick ``k`` (instrumentation, never impaired).
 
@@ -340,7 +353,7 @@ class Catchup(Message):
 
 
 KINDS: dict[int, type[Message]] = {
-    m.KIND: m for m in (Tick, Hello, Report, Join, Welcome, Measure, Reading, Catchup, Back)
+    m.KIND: m for m in (Tick, Hello, Report, Join, Welcome, Measure, Reading, Catchup, Back, Exited)
 }
 
 

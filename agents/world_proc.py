@@ -71,6 +71,8 @@ class WorldProcess:
         self.q = session.declare_queryable(P.key(swarm, "seeker", "*"), self._on_query)
         self.subs = [
             session.declare_subscriber(P.key(swarm, "report", "*"), self._on_report),
+            # lmswarm swarm's launcher: an agent's process exited (agents.launcher.ExitNotice)
+            session.declare_subscriber(P.key(swarm, "exit"), self._on_exit),
             session.liveliness().declare_subscriber(
                 P.key(swarm, "alive", "agent", "*"), self._on_alive, history=True
             ),
@@ -123,6 +125,9 @@ class WorldProcess:
 
     def _on_report(self, sample: zenoh.Sample) -> None:
         self.events.put(("report", str(sample.key_expr), sample.payload.to_bytes()))
+
+    def _on_exit(self, sample: zenoh.Sample) -> None:
+        self.events.put(("exit", str(sample.key_expr), sample.payload.to_bytes()))
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         i = P.agent_id_from_key(str(sample.key_expr), self.n)
@@ -232,6 +237,11 @@ class _Run:
         self.silent: set[int] = set()  # missed a barrier timeout, not waited for until heard
         self.lost: dict[int, dict] = {}
         self.rejoined: dict[int, list[dict]] = {}
+        # agents whose process exited, as lmswarm swarm's launcher says (authenticated): never
+        # waited for again; {i: {"tick", "after_s", "code"}}
+        self.exited: dict[int, dict] = {}
+        # the last tick's wait for absent agents: {"for", "waited_s", "ended"} when it waited
+        self.last_wait: dict = {}
         # when each agent was out of the run (lost, or silent past a barrier timeout) and back:
         # [{"why", "from_tick", "from_s", "to_tick", "to_s"}], to_* None while still out
         self.absent: dict[int, list[dict]] = {}
@@ -286,8 +296,35 @@ class _Run:
                 self._cut(val, "lost")
                 if not stop.REQUESTED.is_set():  # agents leave first when the run is stopped
                     print(f"lmswarm world: agent {val} lost at tick {self.k}", file=sys.stderr)
+        elif kind == "exit":
+            self._exited(ke, val)
         else:
             self._report(ke, val)
+
+    def _exited(self, ke: str, data: bytes) -> None:
+        """The launcher's authenticated word that agent i's process exited: it is out of the
+        run for good (dropped if still present) and no wait waits for it."""
+        w = self.w
+        try:
+            m = w.seal.open(ke, data, (P.Exited,))
+            if m.i >= w.n:
+                raise P.MessageError("no such agent")
+        except P.MessageError:
+            w.drops.add("exit")
+            return
+        if m.i in self.exited:
+            return
+        self.exited[m.i] = {"tick": self.k, "after_s": self._after(), "code": m.code}
+        if m.i in self.alive:
+            self.alive.discard(m.i)
+            self.lost[m.i] = {"tick": self.k, "after_s": self._after()}
+        self._cut(m.i, "exited")
+        if not stop.REQUESTED.is_set():
+            print(
+                f"lmswarm world: agent {m.i} exited (code {m.code}, the launcher says) at "
+                f"tick {self.k}; not waited for",
+                file=sys.stderr,
+            )
 
     def _report(self, ke: str, data: bytes) -> None:
         w, rec = self.w, self.rec
@@ -343,7 +380,7 @@ class _Run:
     def _present(self, i: int) -> None:
         """Agent i sent an authenticated Back (or, before the run, a Hello): it is in the
         order from the next tick; recorded as a rejoin if it had been lost."""
-        if i in self.alive:
+        if i in self.alive or i in self.exited:
             return
         if i in self.lost:
             self.rejoined.setdefault(i, []).append({"tick": self.k, "after_s": self._after()})
@@ -437,6 +474,8 @@ class _Run:
         next_pub = t0 + REPUBLISH_S
         while not self.reported and not (self.alive - self.silent - self.order):
             now = time.monotonic()
+            if len(self.exited) == w.n:
+                raise _Abort(f"every agent's process exited by tick {self.k}")
             if now - t0 > self.absent_s:
                 raise _Abort(
                     f"no agent present for {self.absent_s:g} s at tick {self.k} "
@@ -466,7 +505,7 @@ class _Run:
         w = self.w
         # the agents waited for: absent now, until each reports the tick (one that is back
         # is no longer absent, but its final belief is still to come) or the wait ends
-        waiting = self._absent_now() - self.reported
+        waiting = self._absent_now() - self.reported - set(self.exited)
         if not waiting:
             return
         t0 = time.monotonic()
@@ -476,7 +515,7 @@ class _Run:
             file=sys.stderr,
         )
         next_pub = 0.0
-        while waiting - self.reported and time.monotonic() - t0 < self.absent_s:
+        while waiting - self.reported - set(self.exited) and time.monotonic() - t0 < self.absent_s:
             back = (self.alive - self.silent) - self.order
             now = time.monotonic()
             if back or now >= next_pub:
@@ -484,6 +523,15 @@ class _Run:
                 next_pub = now + REPUBLISH_S
                 w._publish(P.Tick(self.k, tuple(sorted(self.order)), self.pos(), False, w.nonce))
             self._next_event(min(next_pub - now, 0.1))
+        left = waiting - self.reported - set(self.exited)
+        self.last_wait = {
+            "for": sorted(waiting),
+            "waited_s": round(time.monotonic() - t0, 2),
+            # timeout: an agent never came back: killed, or cut off for longer (started by
+            # hand, the world cannot tell which; lmswarm swarm's launcher says who exited)
+            "ended": "timeout" if left else "reported" if waiting <= self.reported else "exited",
+            "not_back": sorted(left),
+        }
 
     def _realtime_tick(self, t_tick: float) -> None:
         end = t_tick + self.period
@@ -566,6 +614,8 @@ class _Run:
             "absent_agents": {str(i): v for i, v in sorted(self.absent.items())},
             "lost_agents": {str(i): v for i, v in self.lost.items()},
             "rejoined_agents": {str(i): v for i, v in self.rejoined.items()},
+            "exited_agents": {str(i): v for i, v in sorted(self.exited.items())},
+            "last_tick_wait": self.last_wait,
             "silent_ticks": self.silent_ticks,
             "late_ticks": self.late_ticks,
             "token_hints": self.hints,
@@ -622,6 +672,19 @@ def format_run_counters(s: dict) -> str | None:
     absent = s.get("absent_agents")
     if absent:
         out.append("absent agents: " + "; ".join(format_absent(i, v) for i, v in absent.items()))
+    ex = s.get("exited_agents")
+    if ex:
+        out.append(
+            "exited agents (the launcher's word, not waited for): "
+            + ", ".join(f"{i} at tick {e['tick']} (code {e['code']})" for i, e in ex.items())
+        )
+    lw = s.get("last_tick_wait")
+    if lw and lw.get("ended") == "timeout":
+        out.append(
+            f"the last tick waited {lw['waited_s']:.1f} s for agents {lw['not_back']}, who never "
+            "came back: killed or cut off, the world cannot tell which for agents started by "
+            "hand (lmswarm swarm's launcher says when one exits)"
+        )
     rej = s.get("rejoined_agents")
     if rej:
         out.append(

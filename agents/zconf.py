@@ -89,6 +89,8 @@ def acl(swarm: str, n_agents: int, plane: str = "shared") -> dict:
     - ``agent<i>``: put ``report/i``; query ``seeker/i``; its token ``alive/agent/i``;
       subscribe to ``tick`` and every token;
     - ``watch``: subscribe to ``tick``, ``report/*``, ``psi/*`` and every token, nothing else;
+    - ``launcher`` (``lmswarm swarm``'s): put ``exit`` (an agent's process exited), subscribe
+      to ``tick`` (for the run's nonce); the world subscribes to ``exit``;
 
     on the radio plane (``agent<i>`` only: the world and the watch are not on it): put
     ``psi/i``; query the peers' ``history/*``; declare and answer ``history/i`` (catch-up);
@@ -119,7 +121,7 @@ def acl(swarm: str, n_agents: int, plane: str = "shared") -> dict:
         per_role["world"] = [
             _rule("{}-put", "ingress", ["put"], [k("tick")]),
             _rule("{}-qbl", "ingress", ["declare_queryable", "reply"], [k("seeker", "*")]),
-            _rule("{}-sub", "ingress", ["declare_subscriber"], [k("report", "*")]),
+            _rule("{}-sub", "ingress", ["declare_subscriber"], [k("report", "*"), k("exit")]),
             _rule("{}-token", "ingress", ["liveliness_token"], [k("alive", "world")]),
             _rule(
                 "{}-live",
@@ -129,6 +131,10 @@ def acl(swarm: str, n_agents: int, plane: str = "shared") -> dict:
             ),
         ]
         per_role["watch"] = watching
+        per_role["launcher"] = [
+            _rule("{}-put", "ingress", ["put"], [k("exit")]),
+            _rule("{}-sub", "ingress", ["declare_subscriber"], [k("tick")]),
+        ]
     for i in range(n_agents):
         puts = [k("psi", i)] * radio + [k("report", i)] * control
         queries = [k("seeker", i)] * control + [k("history", "*")] * radio

@@ -73,6 +73,7 @@ def test_acl_allows_each_role_only_its_own_keys():
     assert put == {
         "world": [f"lmswarm/{SW}/tick"],
         "watch": [],
+        "launcher": [f"lmswarm/{SW}/exit"],
         "agent0": [f"lmswarm/{SW}/psi/0", f"lmswarm/{SW}/report/0"],
         "agent1": [f"lmswarm/{SW}/psi/1", f"lmswarm/{SW}/report/1"],
     }
@@ -247,6 +248,7 @@ def test_the_access_rules_per_plane():
     assert control == {
         "world": [f"{k}/tick"],
         "watch": [],
+        "launcher": [f"{k}/exit"],
         "agent0": [f"{k}/report/0"],
         "agent1": [f"{k}/report/1"],
     }

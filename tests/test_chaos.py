@@ -358,7 +358,7 @@ def test_sigkilled_agent_leaves_finite_metrics_over_those_that_finished(attack):
     """SIGKILL agent 2; then a foreign session declares agent 2's liveliness token and replays
     its captured Hello and reports: a token is only a hint and none of these is a fresh,
     authenticated Back, so the world never waits for agent 2 again (no barrier timeout)."""
-    sw, a = attack(40, "kill")
+    sw, a = attack(40, "kill", world_opts={"wait": 15.0})  # the last tick waits for agent 2
     a.capture = True
     a.wait_tick(5)
     sw.agents[2].send_signal(signal.SIGKILL)

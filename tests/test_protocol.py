@@ -20,6 +20,7 @@ MESSAGES = [
     P.Tick(3, (0, 2, 1), ((0, 1.5, -2.0), (2, 3.0, 4.0)), False, NONCE),
     P.Tick(9, (), (), True, b""),
     P.Hello(1, 3),
+    P.Exited(2, 137),
     P.Report(
         1,
         4,

@@ -3,11 +3,15 @@ races ahead of absent agents: real processes and Zenoh sessions on 127.0.0.1."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import os
 import signal
 import subprocess
+import threading
 import time
+from pathlib import Path
 
 import pytest
 
@@ -146,3 +150,60 @@ def test_no_zenoh_tcp_link_lingers_on_close():
             while guard.changed < 2 and time.monotonic() < deadline:
                 time.sleep(0.02)
             assert guard.changed >= 2 and not lingering()
+
+
+def _child(launcher: int, role: str, timeout: float = 60.0) -> tuple[int, list[str]]:
+    """The pid and command line of the launcher's child ``role`` (``world`` or ``agent N``)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        with contextlib.suppress(OSError, ValueError, IndexError):
+            for pid in Path(f"/proc/{launcher}/task/{launcher}/children").read_text().split():
+                argv = Path(f"/proc/{pid}/cmdline").read_bytes().decode().split("\0")
+                kind, _, i = role.partition(" ")
+                if kind in argv and (not i or argv[argv.index("--id") + 1] == i):
+                    return int(pid), argv
+        time.sleep(0.05)
+    raise AssertionError(f"no {role} among the launcher's children")
+
+
+@pytest.mark.slow
+def test_a_killed_agent_is_not_waited_for_when_the_launcher_knows(tmp_path):
+    """lmswarm swarm, agent 1 SIGKILLed at tick 5 (a real process): the launcher tells the
+    world (an authenticated Exited on the control plane), so the last tick does not wait
+    --wait (60 s here) for it: the run ends at once, the others finished, the exit recorded."""
+    import zenoh
+
+    from agents import protocol as P
+    from agents.zconf import make_config
+
+    out = tmp_path / "out"
+    argv = [*CLI, "swarm", "--agents", "3", "--steps", "30", "--particles", "60", "--seed", "0"]
+    argv += ["--swarm", "killed", "--wait", "60", "--quiet", "--out", str(out)]
+    seen = threading.Event()
+
+    def on_tick(sample) -> None:
+        if P.Sealer(None).read(sample.payload.to_bytes(), (P.Tick,)).k >= 5:
+            seen.set()
+
+    with subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) as p:
+        try:
+            _, world = _child(p.pid, "world")
+            victim, _ = _child(p.pid, "agent 1")
+            ep = world[world.index("--listen") + 1]
+            with zenoh.open(make_config(connect=[ep])) as obs:
+                sub = obs.declare_subscriber(P.key("killed", "tick"), on_tick)
+                assert seen.wait(90), "the swarm never reached tick 5"
+                sub.undeclare()
+            os.kill(victim, signal.SIGKILL)
+            t_kill = time.monotonic()
+            _, err = p.communicate(timeout=120)
+        finally:
+            if p.poll() is None:
+                p.kill()
+    assert time.monotonic() - t_kill < 30, err  # not the 60 s wait
+    assert p.returncode == 1, err  # an agent failed: the launcher says so
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "completed" and s["finished_agents"] == [0, 2], err
+    assert s["exited_agents"]["1"]["code"] == 128 + signal.SIGKILL, err
+    assert s["last_tick_wait"].get("ended") in (None, "exited"), s["last_tick_wait"]
+    assert "exited agents" in err or "exited" in err

@@ -17,6 +17,7 @@ from agents import protocol as P
 from agents.commands import CLI, agent_cmd, free_ports, loopback, world_cmd
 from agents.keys import write_key_file
 from agents.launcher import process_alive
+from agents.world_proc import format_run_counters
 from agents.zconf import make_config
 from lmswarm.config import Scenario
 from lmswarm.sim.simulator import simulate
@@ -172,7 +173,11 @@ def test_swarm_over_zenoh_equals_the_simulator(tmp_path):
 
 
 def test_agent_killed_mid_run_the_rest_finish(swarm_factory):
-    sw = swarm_factory(3, ["--steps", "40", *FAST], "killtest", start=False)
+    """Started by hand (no launcher to say it exited): the last tick waits --wait s for the
+    killed agent, as for one cut off, and the summary says so."""
+    sw = swarm_factory(
+        3, ["--steps", "40", *FAST], "killtest", start=False, world_opts={"wait": 15.0}
+    )
     ticks = []
     seen = threading.Event()
 
@@ -194,6 +199,9 @@ def test_agent_killed_mid_run_the_rest_finish(swarm_factory):
     s = json.loads((sw.out / "summary.json").read_text())
     lost = s["lost_agents"]["1"]
     assert lost["tick"] >= 5
+    lw = s["last_tick_wait"]
+    assert lw["ended"] == "timeout" and lw["not_back"] == [1] and lw["waited_s"] >= 15, lw
+    assert "s for agents [1], who never came back" in format_run_counters(s)
     with np.load(sw.out / "result.npz") as z:
         assert np.isfinite(z["est"][-1, [0, 2]]).all()  # the others finished
         assert np.isnan(z["est"][-1, 1]).all()

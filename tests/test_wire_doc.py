@@ -68,6 +68,7 @@ KINDS = {  # kind: (name, field names in order)
     7: ("Reading", ("k", "detected", "rss", "bear")),
     8: ("Catchup", ("i", "k_from", "k_to")),
     9: ("Back", ("i", "k")),
+    10: ("Exited", ("i", "code")),
 }
 
 
@@ -250,6 +251,9 @@ def by_key(seen, swarm, prefix, nonce) -> tuple[list, dict, dict]:
             p = open_psi(data, swarm, nonce)
             assert p["sender"] == i
             psi[i].append((p, data))
+        elif rest == "exit":  # lmswarm swarm's launcher: an agent's process exited
+            name, m = open_message(data, ke, nonce)
+            assert name == "Exited" and 0 <= m["i"] < N and 0 <= m["code"] <= 255
         elif rest.startswith("report/"):
             i = int(rest.split("/")[1])
             name, m = open_message(data, ke, nonce)
