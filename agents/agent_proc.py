@@ -176,6 +176,11 @@ class AgentProcess:
                     P.key(swarm, "alive", "radio", "*"), self._on_radio_alive, history=True
                 )
             )
+            # ... and, before the run, a plain put on the same key: Zenoh 1.10's multicast
+            # transport carries data but no declarations (no token is ever seen over it)
+            self.subs.append(
+                self.r.declare_subscriber(P.key(swarm, "alive", "radio", "*"), self._on_radio_hi)
+            )
 
     # Zenoh callbacks: never block, never raise; hand over to the main loop
     def _on_psi(self, sample: zenoh.Sample) -> None:
@@ -223,6 +228,11 @@ class AgentProcess:
                 self.radio_peers.discard(j)
             else:
                 self.radio_peers.add(j)
+
+    def _on_radio_hi(self, sample: zenoh.Sample) -> None:
+        j = P.agent_id_from_key(str(sample.key_expr), self.n)
+        if j is not None and j != self.id:
+            self.radio_peers.add(j)
 
     def _seen_peers(self) -> int:
         """Peers this agent sees on both planes (the world starts when all see all)."""
@@ -417,6 +427,8 @@ class AgentProcess:
                     item = None
                 if not started and time.monotonic() >= next_hello:
                     hello = P.Hello(self.id, self._seen_peers())  # how many peers it sees
+                    if self.split:  # on the air (read by _on_radio_hi)
+                        self.r.put(P.key(self.swarm, "alive", "radio", self.id), b"")
                     self._put_control(hello)
                     next_hello = time.monotonic() + 0.1
                 if item is None or (pending := self._handle(item)) is None:

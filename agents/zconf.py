@@ -53,6 +53,10 @@ def make_config(
     if not autoconnect:
         conf.insert_json5("scouting/gossip/autoconnect", "[]")
     conf.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
+    # a multicast transport's peer is known by its Join messages: Zenoh's default interval
+    # (2.5 s) is longer than the lease, and between namespaces a sender was forgotten between
+    # Joins (1 of 20 puts delivered); a Join every quarter lease delivered 20 of 20
+    conf.insert_json5("transport/multicast/join_interval", str(max(int(lease_ms) // 4, 50)))
     # a message that must not be dropped (declarations, gossip, liveliness) waits at most this
     # long for room on a link whose peer is unreachable, then the link is closed: Zenoh's
     # default (5 s) stalled the thread delivering the world's ticks behind a dead peer's link
