@@ -309,6 +309,7 @@ def run_swarm(
 
 ROWS = {
     # issue 20's table: what was done to the link(s) between the namespaces
+    "clean": dict(split=False),
     "down5": dict(split=False, faults=(Fault(25, 5.0),)),
     "down3": dict(split=False, faults=(Fault(42, 3.0),)),
     "down10": dict(split=False, faults=(Fault(34, 10.0),)),

@@ -80,12 +80,13 @@ def test_a_radio_outage_leaves_everyone_in_the_run():
     assert not s["absent_agents"], s["absent_agents"]  # nobody dropped from the run
 
 
-@pytest.mark.parametrize("radio", ["tcp", "udp"])
+@pytest.mark.parametrize("radio", ["tcp", "udp", "multicast"])
 def test_a_20_kbit_radio_link_starts_and_finishes(radio):
     """The radio plane on a 20 kbit/s tbf link (queue 50 ms) on side B, the control plane on a
     second, unconstrained pair: the swarm starts and finishes (on one shared 20 kbit/s link
     it never started: the harness's traffic did not fit); the radio plane's bytes are the
-    kernel's count of that veth."""
+    kernel's count of that veth. Over UDP multicast too (one group on both sides' veth; it
+    did not start while Zenoh's multicast Join came less often than the lease)."""
     with Sides(split=True) as sides:
         sides.tbf("radio", "20kbit", "50ms")
         s = run_swarm(sides, N, ARGS[:-2] + ["--steps", "30"], radio)
