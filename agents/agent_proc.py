@@ -92,12 +92,19 @@ class AgentProcess:
         run: int = 0,
         radio: zenoh.Session | None = None,
         wire: WireCounter | None = None,
+        multicast: bool = False,
     ):
         self.s, self.sc, self.id, self.swarm, self.key = session, sc, agent_id, swarm, key
         # the radio plane (Psi packets and their catch-up) on a session of its own, or on the
         # control plane's (the harness: ticks, seeker, reports, liveliness)
         self.r = radio if radio is not None else session
         self.split = radio is not None
+        # the catch-up (history queries and replies): on the radio plane, but on the control
+        # plane when the radio plane is UDP multicast: over Zenoh 1.10's multicast transport
+        # between namespaces data crossed, but no peer's token and no peer's query reply did
+        # (so no token or queryable is declared on it either)
+        self.multicast = self.split and multicast
+        self.h = session if self.multicast else self.r
         self.wire = wire
         # what this agent puts on each plane, as the application counts it: messages, bytes
         self.sent_app = {p: [0, 0] for p in ("radio", "control")}
@@ -164,23 +171,25 @@ class AgentProcess:
                 P.key(swarm, "alive", "world"), self._on_world, history=True
             ),
         ]
-        self.history = self.r.declare_queryable(P.key(swarm, "history", agent_id), self._on_history)
+        self.history = self.h.declare_queryable(P.key(swarm, "history", agent_id), self._on_history)
         self.token = session.liveliness().declare_token(P.key(swarm, "alive", "agent", agent_id))
         self.radio_token = None
-        if self.split:  # who is on the air: the start waits until every peer is
+        if self.split:
+            self._on_the_air()
+
+    def _on_the_air(self) -> None:
+        """Who is on the radio plane (the start waits until every peer is): a radio token
+        and, before the run, a plain put on the same key (the only presence over multicast:
+        no token is declared there, see ``self.h``)."""
+        ke = P.key(self.swarm, "alive", "radio", "*")
+        if not self.multicast:
             self.radio_token = self.r.liveliness().declare_token(
-                P.key(swarm, "alive", "radio", agent_id)
+                P.key(self.swarm, "alive", "radio", self.id)
             )
             self.subs.append(
-                self.r.liveliness().declare_subscriber(
-                    P.key(swarm, "alive", "radio", "*"), self._on_radio_alive, history=True
-                )
+                self.r.liveliness().declare_subscriber(ke, self._on_radio_alive, history=True)
             )
-            # ... and, before the run, a plain put on the same key: Zenoh 1.10's multicast
-            # transport carries data but no declarations (no token is ever seen over it)
-            self.subs.append(
-                self.r.declare_subscriber(P.key(swarm, "alive", "radio", "*"), self._on_radio_hi)
-            )
+        self.subs.append(self.r.declare_subscriber(ke, self._on_radio_hi))
 
     # Zenoh callbacks: never block, never raise; hand over to the main loop
     def _on_psi(self, sample: zenoh.Sample) -> None:
@@ -670,7 +679,7 @@ class AgentProcess:
                 )
 
         self._count("radio", 0)
-        self.r.get(
+        self.h.get(
             ke,
             zenoh.handlers.Callback(on_reply, lambda: self.inbox.put(("asked", 0.0, ke, b""))),
             payload=self.seal.seal(ke, P.Catchup(self.id, k_from, k_to)),
@@ -728,9 +737,11 @@ def main(
     endpoints: Sequence[str] = (),
     radio_conf: zenoh.Config | None = None,
     wire: WireCounter | None = None,
+    radio_multicast: bool = False,
 ) -> int:
     """Run agent ``agent_id`` to the world's stop tick; returns the exit code. ``radio_conf``
-    opens the radio plane's session of its own (else it shares ``conf``'s)."""
+    opens the radio plane's session of its own (else it shares ``conf``'s); with
+    ``radio_multicast`` it is a UDP multicast group (nothing but subscribers declared on it)."""
     name = f"lmswarm agent {agent_id}"
     linger.for_this_process()  # no TCP link's close may block Zenoh's RX threads
     try:
@@ -749,7 +760,17 @@ def main(
                 print(f"{name}: cannot open the radio plane's session: {msg}", file=sys.stderr)
                 return 2
         proc = AgentProcess(
-            session, sc, seed, agent_id, n_agents, swarm, netem_cfg, key, radio=radio, wire=wire
+            session,
+            sc,
+            seed,
+            agent_id,
+            n_agents,
+            swarm,
+            netem_cfg,
+            key,
+            radio=radio,
+            wire=wire,
+            multicast=radio_multicast,
         )
         try:
             return proc.run(connect_timeout, endpoints)

@@ -291,7 +291,7 @@ def radio_kind(endpoints: Sequence[str]) -> str:
     (all unicast ``udp/``), else ValueError (one line: multicast, mixed or other schemes)."""
     kinds = {e.split("/", 1)[0] for e in endpoints}
     if kinds == {"udp"}:
-        if any(_multicast(e) for e in endpoints):
+        if any(is_multicast(e) for e in endpoints):
             raise ValueError(
                 "a hardened radio plane cannot be UDP multicast (Zenoh's multicast transport "
                 "authenticates no peer): use tls/ or unicast udp/ endpoints"
@@ -305,7 +305,8 @@ def radio_kind(endpoints: Sequence[str]) -> str:
     )
 
 
-def _multicast(endpoint: str) -> bool:
+def is_multicast(endpoint: str) -> bool:
+    """Whether ``endpoint`` (``udp/224.0.0.224:7450#iface=eth1``) is a multicast group."""
     host = endpoint.split("/", 1)[1].split("#", 1)[0].rsplit(":", 1)[0].strip("[]")
     try:
         return ipaddress.ip_address(host).is_multicast

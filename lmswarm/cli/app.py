@@ -408,6 +408,7 @@ def cmd_world(a: argparse.Namespace) -> int:
 def cmd_agent(a: argparse.Namespace) -> int:
     from agents import stop
     from agents.agent_proc import main as agent_main
+    from agents.zconf import is_multicast
     from netem import load_netem
 
     stop.install()
@@ -433,6 +434,7 @@ def cmd_agent(a: argparse.Namespace) -> int:
         a.connect,
         radio_conf,
         wire,
+        any(is_multicast(e) for e in [*a.radio_listen, *a.radio_connect]),
     )
 
 
