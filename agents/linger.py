@@ -53,7 +53,13 @@ def clear_linger(seen: set[int] | None = None) -> int:
             except OSError:
                 continue
             try:
-                with socket.socket(fileno=dup) as s:
+                s = socket.socket(fileno=dup)
+            except (OSError, ValueError):
+                os.close(dup)
+                seen.add(inode)
+                continue
+            try:
+                with s:
                     if s.type != socket.SOCK_STREAM or s.family not in (
                         socket.AF_INET,
                         socket.AF_INET6,
