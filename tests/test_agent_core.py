@@ -159,3 +159,49 @@ def test_a_core_from_a_given_belief_plans_on_it():
     plans = [a.propose() for _ in range(3)]  # repeatable within the tick
     assert a.phase is Phase.PLANNING and plans[0] == b.propose()
     assert len(plans[0]) == sc.planner.horizon
+
+
+def _jacobi_run(early: bool) -> list[AgentCore]:
+    """Three cores under jacobi, driven for K + 1 ticks; ``early``: agent 2 gets this tick's
+    packets of 0 and 1 (in reverse order) before it plans, as a slower process would."""
+    from lmswarm.model.world import World
+
+    sc = SMALL.replace(scenario={"agents": 3}, planner={"coordination": "jacobi"})
+    s0 = {0: S0[0], 1: S0[1], 2: np.array([-80.0, 40.0, 2.0, 200.0])}
+    world = World(sc, 0, 0)
+    cores = [AgentCore(i, sc, s0[i], 0, [0, 1, 2], 0, s0) for i in range(3)]
+    for k in range(K + 1):
+        for c in cores:
+            c.start_tick(k, world.measure(c.id, k, c.s) if k else None)
+        if k < K:
+            out = [cores[0].decide(), cores[1].decide()]
+            if early:
+                for o in reversed(out):
+                    cores[2].receive(o.psi)
+            out.append(cores[2].decide())
+        else:  # the report: the chain of order
+            out = []
+            for c in cores:
+                for o in out:
+                    c.receive(o.psi)
+                out.append(c.report())
+        for c in cores:
+            for o in out:
+                c.receive(o.psi)  # the rest (duplicates of what came early are counted)
+            c.end_tick()
+    return cores
+
+
+def test_what_is_fused_when_does_not_depend_on_arrival_time():
+    """Under jacobi nobody waits for this tick's plans: a peer's packet that came before an
+    agent planned is held to the tick's end, so the batches, the plans and every float of
+    the belief are those of a run where it came after."""
+    late, early = _jacobi_run(False), _jacobi_run(True)
+    assert early[2].duplicates - late[2].duplicates == 2 * K  # the early ones, again
+    for a, b in zip(late, early, strict=True):
+        assert a.fused == b.fused
+        np.testing.assert_array_equal(a.s, b.s)
+        Xa, Wa = a.belief.particles()
+        Xb, Wb = b.belief.particles()
+        np.testing.assert_array_equal(Xa, Xb)
+        np.testing.assert_array_equal(Wa, Wb)

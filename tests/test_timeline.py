@@ -150,11 +150,8 @@ def test_jacobi_swarm_equals_the_simulator_and_its_path_is_one_round(tmp_path):
     )
     sim = simulate(sc, 2)
     with np.load(out / "result.npz") as z:
-        for k in ("states", "plans", "outcomes"):
+        # bit for bit, the estimates too: a peer's packet of a one-round tick that reaches an
+        # agent before it plans is fused at the tick's end, as in the simulator (AgentCore)
+        for k in ("states", "est", "plans", "outcomes"):
             np.testing.assert_array_equal(z[k], getattr(sim, k), err_msg=k)
-        # the estimates bit for bit up to the report tick; at the report tick (K) one clean CI
-        # run differed in the last bit (2.8e-14 of 180): the final packets of a one-round
-        # tick arrive in any order (to be made order-free; docs/notes)
-        np.testing.assert_array_equal(z["est"][:-1], sim.est[:-1], err_msg="est")
-        np.testing.assert_allclose(z["est"][-1], sim.est[-1], rtol=1e-12, err_msg="est at K")
     assert json.loads((out / "summary.json").read_text())["missed_plans"] == [0, 0, 0]

@@ -6,10 +6,17 @@ Per tick k the driver (simulator or process) calls, in order,
    (``None`` at k = 0); it is quantized here, as every fused measurement is (eq. 20);
 2. ``receive(psi)`` - any number of peers' packets, in any order, duplicates allowed; each
    (sender, tick) is fused once, late ones too (the emitter is static);
-3. ``decide()`` - fuse what has arrived, plan, and return this tick's Psi packet (eq. 13)
-   with its wire bytes (:class:`Outgoing`, encoded once by the core's ``codec``);
-   ``report()`` instead on the final tick K (measurement and state, no plan);
-4. ``end_tick()`` - fuse what arrived since, and fly the first planned action (eq. 2).
+3. ``decide()`` - fuse what has arrived but this tick's packets of the peers it does not wait
+   for, plan, and return this tick's Psi packet (eq. 13) with its wire bytes
+   (:class:`Outgoing`, encoded once by the core's ``codec``); ``report()`` instead on the
+   final tick K (measurement and state, no plan);
+4. ``end_tick()`` - fuse the rest, and fly the first planned action (eq. 2).
+
+What is fused when does not depend on the order or the moment packets arrive, given the set
+that arrived by the end of the tick: a tick's packets of the peers the schedule does not wait
+for are held to ``end_tick`` even when they came before ``decide`` (a race between processes),
+and every batch is fused in the canonical order (tick, sender). So a swarm of processes and
+the simulator fuse the same batches in the same order under perfect links, bit for bit.
 
 The order is enforced (:class:`Phase`; the model is h11's connection state machine):
 
@@ -120,7 +127,9 @@ class AgentCore:
         self.fuse_time = [0.0, 0.0]  # wall time fusing before planning and at the tick's end
         self._action: int | None = None
         self._seen: set[tuple[int, int]] = set()
-        self._pending: list[tuple[int, int, np.ndarray, int]] = []  # (tick, sender, pose, o)
+        # (tick, sender, pose, o, tick of the packet that carried it: its own or a later one's
+        # redundancy window)
+        self._pending: list[tuple[int, int, np.ndarray, int, int]] = []
         self._current: dict[int, Psi] = {}  # peers' packets of this tick
         self._last: dict[int, Psi] = {}  # latest packet of each peer
         self._initial = {int(j): np.asarray(v, float) for j, v in (initial_states or {}).items()}
@@ -165,7 +174,7 @@ class AgentCore:
         else:
             self.outcome = self.model.quantize(z, float(self.s[2]))
             self._seen.add((self.id, self.k))
-            self._pending.append((self.k, self.id, self.s[:3].copy(), self.outcome))
+            self._pending.append((self.k, self.id, self.s[:3].copy(), self.outcome, self.k))
             x, y, phi = float(self.s[0]), float(self.s[1]), float(self.s[2])
             self._history.append((self.k, self.outcome, (x, y, phi)))
 
@@ -190,11 +199,12 @@ class AgentCore:
         if psi.outcome is not None and (psi.sender, psi.tick) not in self._seen:
             self._seen.add((psi.sender, psi.tick))
             pose = np.asarray(psi.state[:3], dtype=float)
-            self._pending.append((psi.tick, psi.sender, pose, int(psi.outcome)))
+            self._pending.append((psi.tick, psi.sender, pose, int(psi.outcome), psi.tick))
         for t, o, wpose in psi.window:
             if (psi.sender, t) not in self._seen:
                 self._seen.add((psi.sender, t))
-                self._pending.append((t, psi.sender, np.asarray(wpose, dtype=float), int(o)))
+                wp = np.asarray(wpose, dtype=float)
+                self._pending.append((t, psi.sender, wp, int(o), psi.tick))
                 self.recovered += 1
         last = self._last.get(psi.sender)
         if last is None or psi.tick > last.tick:
@@ -213,7 +223,7 @@ class AgentCore:
         predict it continued straight, as a random agent's). ``None``: the method plans."""
         self._expect("decide()", Phase.PLANNING)
         t0 = time.perf_counter()
-        self._fuse()
+        self._fuse(before_plan=True)
         self.fuse_time = [time.perf_counter() - t0, 0.0]
         if action is None:
             self.plan = self.propose()
@@ -244,7 +254,7 @@ class AgentCore:
         """Final-tick packet: the last measurement and state, no plan. Phase REPORTING."""
         self._expect("report()", Phase.REPORTING)
         t0 = time.perf_counter()
-        self._fuse()
+        self._fuse(before_plan=True)
         self.fuse_time = [time.perf_counter() - t0, 0.0]
         self.plan = ()
         self._action = None
@@ -342,15 +352,27 @@ class AgentCore:
         self.phase = Phase.SENT
         return Outgoing(psi, self.codec.encode(psi))
 
-    def _fuse(self) -> None:
+    def _fuse(self, before_plan: bool = False) -> None:
+        """Fuse the pending measurements in one batch, in the canonical order (tick, sender),
+        so the same set of arrivals gives the same floats whatever order the network delivered
+        them in. ``before_plan`` (``decide``/``report``): this tick's packets (and their
+        windows) from peers the schedule does not wait for stay pending until ``end_tick``:
+        whether one came before this agent planned is a race (a one-round tick's packets are
+        sent at once), and a batch split otherwise differs in the last bits (eq. 19 fused
+        in two batches is not the same floats as in one; tempering and rejuvenation too)."""
         if not self._pending:
             return
-        # a canonical order (tick, sender), so the same set of arrivals gives the same floats
-        # whatever order the network delivered them in
-        batch = sorted(self._pending, key=lambda e: (e[0], e[1]))
+        now, later = self._pending, []
+        if before_plan:
+            keep = self.schedule.waits_for(self.id) | {self.id}
+            now = [e for e in self._pending if e[4] != self.k or e[1] in keep]
+            later = [e for e in self._pending if e[4] == self.k and e[1] not in keep]
+        self._pending = later
+        if not now:
+            return
+        batch = sorted(now, key=lambda e: (e[0], e[1]))
         poses = np.array([e[2] for e in batch])
         outcomes = np.array([e[3] for e in batch], dtype=np.int64)
-        self._pending = []
         self.belief.update(poses, outcomes)  # eq. 19 over every measurement that arrived
         self.fused += outcomes.size
 
