@@ -420,7 +420,8 @@ def cmd_report(a: argparse.Namespace) -> None:
                 wire = vals(cs, "radio_wire_B_per_agent_tick")
             er = cs[0]["emulated_rate_bps"]
             lines.append(
-                f"| {arm} | {r:g} | {_f(er) if er else 'real'} | {done}/{len(cs)} "
+                f"| {arm} | {r:g} | {'real' if er is None else _f(er) if er else 'no cap'} "
+                f"| {done}/{len(cs)} "
                 f"| {_range(fin)} | {_iv(mean_interval(fin))} | {loc}/{len(cs)} "
                 f"| {_f(_median(ttl_never))} "
                 f"| {_f(_mean(vals(cs, 'delivered_share')) * 100, 3)} % "
@@ -447,8 +448,7 @@ def cmd_report(a: argparse.Namespace) -> None:
                 x = np.array([by[(real, r, s)]["final_rmse"] for s in keys])
                 y = np.array([by[(ref, r, s)]["final_rmse"] for s in keys])
                 ok = np.isfinite(x) & np.isfinite(y)
-                if ok.sum() < 2:
-                    pl.append(f"| {real} | {ref} | {r:g} | {int(ok.sum())} | - | - | - | - |")
+                if ok.sum() < 2:  # the real runs did not start (or one pair only)
                     continue
                 p = paired(x[ok], y[ok])
                 dx = np.array([by[(real, r, s)]["delivered_share"] for s in keys])[ok]
@@ -464,7 +464,7 @@ def cmd_report(a: argparse.Namespace) -> None:
                 )
     paired_table = "\n".join(pl)
     (a.to / "tables.md").write_text(table + "\n\n" + paired_table + "\n")
-    _plot(rows, arms, rates, a.to / "rmse.png")
+    _plot(rows, arms, [r for r in rates if r > 0], a.to / "rmse.png")
     print(table)
     print()
     print(paired_table)
@@ -505,7 +505,10 @@ def _plot(rows: list[dict], arms: list[str], rates: list[float], path: Path) -> 
         ax.set_xlabel("radio rate cap, bit/s")
         ax.grid(alpha=0.3)
     axes[1].legend(fontsize=8)
-    fig.suptitle("Emulated (sim, emu) against real tbf (tcp, udp) rate caps, 4 agents, 5 seeds")
+    fig.suptitle(
+        "Emulated (sim, emu) against real tbf (tcp, udp) rate caps, 4 agents, 5 seeds"
+        " (no point: no real run started)"
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
