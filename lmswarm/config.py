@@ -376,6 +376,20 @@ class Scenario:
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
     # -- file form -------------------------------------------------------------------------
+    def to_toml(self, netem: str | None = None, key: bool = True) -> str:
+        """TOML text (the scenario file format) that :meth:`from_toml` reads back to an equal
+        scenario; ``netem`` replaces ``comms.netem`` (a file path is read relative to the
+        written file), ``key`` False leaves ``comms.key`` out (a secret)."""
+        lines: list[str] = []
+        d = self.to_dict()
+        d["comms"]["netem"] = netem or self.comms.netem
+        if not key:
+            del d["comms"]["key"]
+        for name, values in d.items():
+            lines += ["", f"[{name}]"] if lines else [f"[{name}]"]
+            lines += [f"{k} = {_toml_value(v)}" for k, v in values.items()]
+        return "\n".join(lines) + "\n"
+
     @classmethod
     def from_dict(cls, data: dict[str, Any], source: str = "scenario") -> Scenario:
         if not isinstance(data, dict):
@@ -404,6 +418,18 @@ class Scenario:
             comms = dataclasses.replace(sc.comms, netem=str(Path(path).parent / netem))
             sc = dataclasses.replace(sc, comms=comms)
         return sc
+
+
+def _toml_value(v: Any) -> str:
+    """A TOML value: bool, int, float (shortest round-trip repr, ``inf``/``nan`` as TOML
+    spells them), string, or an array of them (``starts``: of arrays)."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(t) for t in v) + "]"
+    return json.dumps(v)  # a basic TOML string
 
 
 def _coerce(value: Any, default: Any, key: str) -> Any:

@@ -199,3 +199,23 @@ def test_joint_coordination_too_large_is_a_config_error(agents, horizon, ok):
     else:
         with pytest.raises(ConfigError, match="joint_max_candidates"):
             Scenario().replace(**over)
+
+
+def test_to_toml_reads_back_equal_with_the_same_digest(tmp_path):
+    from lmswarm.config import Scenario
+
+    for sc in (
+        Scenario(),
+        Scenario().replace(
+            scenario={"n_steps": 7, "yaw0": [0.5, 1.0, 2.0, 3.0]},
+            comms={"key": 'a "quoted" key', "window": 4},
+            filter={"particles": 60, "lik_floor": 1e-300},
+            seeker={"fov_deg": 180.0, "beyond_range": "noise"},
+        ),
+    ):
+        p = tmp_path / "s.toml"
+        p.write_text(sc.to_toml())
+        back = Scenario.from_toml(p)
+        assert back == sc and back.digest() == sc.digest()
+        p.write_text(sc.to_toml(key=False))
+        assert "key" not in p.read_text() and Scenario.from_toml(p).comms.key == ""
