@@ -121,3 +121,9 @@ def agent_cmd(
         *wiring.radio_flags(i),
         *_flags(options),
     ]
+
+
+def watch_cmd(wiring: Wiring, swarm: str, **options: object) -> list[str]:
+    """``lmswarm watch`` of the run wired by ``wiring`` (it connects to the world and finds
+    the agents), ``options`` as flags (``foxglove``, ``scenario``, ``agents``, ...)."""
+    return [*CLI, "watch", "--swarm", swarm, "--connect", wiring.world, *_flags(options)]

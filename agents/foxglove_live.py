@@ -5,7 +5,9 @@ own (the watch's class, the same key: what it shows is only what it authenticate
 them, and :meth:`publish` sends each tick once it is complete (every agent in its order
 reported it, or ``GRACE_S`` after the next tick arrived) on the channels of
 :mod:`lmswarm.viz.recording`, served by the Foxglove SDK's WebSocket server (protocol
-``foxglove.sdk.v1``), bound to 127.0.0.1 unless a host is given. Messages are logged at the
+``foxglove.sdk.v1``) on an internal loopback port behind the validating front of
+:mod:`agents.foxglove_front` (which closes a client that sends junk), bound to 127.0.0.1
+unless a host is given. Messages are logged at the
 wall clock when the tick is published; the tick is in every JSON message and scene entity.
 The emitter is the scenario's (``scenario.target``): the watch knows no secret of the world.
 """
@@ -17,6 +19,7 @@ import time
 
 import numpy as np
 
+from agents.foxglove_front import Front
 from agents.watch import GRACE_S, SwarmView
 from lmswarm.config import Scenario
 from lmswarm.wire.codec import Codec
@@ -57,10 +60,15 @@ class FoxgloveLive:
         self.world = World(sc, 0)  # only r (the scenario's target) and the seeker model
         self.view = SwarmView(swarm, codec, key)
         self.rec = Recording(None, sc, self.world.r, n, "last", time.time_ns())
-        self.server = foxglove.start_server(
-            name=f"lmswarm watch {swarm}", host=host, port=port, context=self.rec.ctx
+        self.server = foxglove.start_server(  # internal: only the front connects to it
+            name=f"lmswarm watch {swarm}", host="127.0.0.1", port=0, context=self.rec.ctx
         )
-        self.port = self.server.port
+        try:
+            self.front = Front(host, port, self.server.port)  # drops junk clients
+        except BaseException:
+            self.server.stop()
+            raise
+        self.port = self.front.port
         self.J = np.zeros((3, 3))
         self.published = 0
 
@@ -130,3 +138,4 @@ class FoxgloveLive:
         self.publish(math.inf, grace=0.0)
         time.sleep(LINGER_S)
         self.server.stop()
+        self.front.close()

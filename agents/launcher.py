@@ -14,6 +14,7 @@ import atexit
 import os
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
@@ -21,7 +22,7 @@ import time
 from pathlib import Path
 
 from agents import certs, keys
-from agents.commands import agent_cmd, free_ports, loopback, world_cmd
+from agents.commands import agent_cmd, free_ports, loopback, watch_cmd, world_cmd
 from lmswarm.experiments.tasks import die_with_parent
 
 __all__ = ["Children", "free_ports", "run_swarm"]
@@ -52,13 +53,14 @@ class Children:
         self.procs: dict[str, subprocess.Popen] = {}
         self.env = env
 
-    def spawn(self, name: str, argv: list[str]) -> None:
+    def spawn(self, name: str, argv: list[str], stdout: int | None = None) -> None:
         # preexec_fn only sets a signal disposition and calls prctl, and the launcher starts
         # no threads of its own
         self.procs[name] = subprocess.Popen(
             argv,
             preexec_fn=_die_with_parent,  # noqa: PLW1509
             stdin=subprocess.DEVNULL,
+            stdout=stdout,
             env=self.env,
         )
 
@@ -96,6 +98,44 @@ def _watch_auth(key: bytes | None, key_file: str | None, hardened: bool, tls: st
     return f"--key-file {key_file}" + (f" --hardened --tls-dir {tls}" if hardened else "")
 
 
+def _serving(host: str, port: int, proc: subprocess.Popen, timeout: float) -> bool:
+    """Whether something accepts TCP connections at host:port within ``timeout`` s (False
+    at once if ``proc``, the server, exits)."""
+    addr = {"0.0.0.0": "127.0.0.1", "::": "::1"}.get(host, host)
+    end = time.monotonic() + timeout
+    while time.monotonic() < end and proc.poll() is None:
+        try:
+            with socket.create_connection((addr, port), timeout=0.5):
+                return True
+        except OSError:
+            time.sleep(0.05)
+    return False
+
+
+def _start_view(
+    kids: Children,
+    wiring,
+    swarm: str,
+    size_view: tuple[int, tuple[str, int]],
+    scenario_toml: str,
+    auth: list[str],
+) -> None:
+    """``lmswarm swarm --foxglove``: a watch child of the ``n_agents`` swarm serving the live
+    view at (host, port), on the run's scenario (in a private folder removed at exit) and
+    key; the world starts once it serves (or after 20 s), so a viewer that connects at once
+    sees the run from its first tick."""
+    n_agents, (host, port) = size_view
+    folder = Path(tempfile.mkdtemp(prefix="lmswarm-view-"))
+    atexit.register(shutil.rmtree, folder, True)
+    scenario = folder / "scenario.toml"
+    scenario.write_text(scenario_toml)
+    address = f"[{host}]:{port}" if ":" in host else f"{host}:{port}"
+    argv = watch_cmd(wiring, swarm, scenario=scenario, agents=n_agents, foxglove=address)
+    kids.spawn("watch", argv + auth, stdout=subprocess.DEVNULL)  # no terminal view
+    if not _serving(host, port, kids.procs["watch"], 20.0):
+        print("lmswarm swarm: the live view is not serving; the run goes on", file=sys.stderr)
+
+
 def run_swarm(
     passthrough: list[str],
     n_agents: int,
@@ -113,10 +153,14 @@ def run_swarm(
     key_file: str | None = None,
     mcap: str | None = None,
     radio: str = "shared",
+    view: tuple[str, int] | None = None,
+    scenario_toml: str = "",
 ) -> int:
     """Spawn and supervise the world and agents; returns the exit code. ``key`` None runs
     unauthenticated (the children get ``--insecure``). ``hardened`` wires them over TLS with
-    the certificates in ``tls_dir``, or fresh ones of a per-run CA (:func:`hardened_dir`)."""
+    the certificates in ``tls_dir``, or fresh ones of a per-run CA (:func:`hardened_dir`).
+    ``view`` (host, port) serves the run live to Foxglove from a watch child on the
+    scenario ``scenario_toml``, stopped with the others."""
     wiring = loopback(n_agents, "tls" if hardened else "tcp", radio)
     if hardened and tls_dir is None:
         try:
@@ -139,6 +183,10 @@ def run_swarm(
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     failed: list[str] = []
     try:
+        if view is not None:
+            auth = ["--insecure"] if insecure else []
+            auth += ["--hardened", "--tls-dir", str(tls_dir)] if hardened else []
+            _start_view(kids, wiring, swarm, (n_agents, view), scenario_toml, auth)
         kids.spawn(
             "world",
             world_cmd(

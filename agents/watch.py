@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
 import queue
 import sys
 import time
@@ -39,6 +40,7 @@ from typing import TextIO
 import zenoh
 
 from agents import protocol as P
+from agents.keys import CHILD
 from lmswarm.wire.codec import Codec, PacketError
 
 REFRESH_S = 0.25  # redraw period on a terminal
@@ -372,7 +374,8 @@ def watch(
         except KeyboardInterrupt:
             if tty:
                 out.write("\n")
-            print("lmswarm watch: interrupted", file=sys.stderr)
+            if not os.environ.get(CHILD):  # a launcher's child: the launcher says it
+                print("lmswarm watch: interrupted", file=sys.stderr)
             return 130
         finally:
             for s in subs:

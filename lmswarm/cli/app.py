@@ -315,6 +315,7 @@ def _graceful_sigterm() -> None:
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, stop)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM})  # a launcher's child: blocked
 
 
 def _write_run(res, sc: Scenario, out: Path, plot: bool, extra: dict | None = None) -> list[str]:
@@ -490,6 +491,9 @@ def cmd_swarm(a: argparse.Namespace) -> int:
         from lmswarm.cli.recordings import need
 
         need("foxglove", "viz")
+    from lmswarm.cli.recordings import live_address
+
+    view = live_address(a.foxglove) if a.foxglove else None  # checked here: one line, exit 2
     p = sc.planner
     auth = "unauthenticated (--insecure)" if key is None else "authenticated"
     print(
@@ -515,7 +519,19 @@ def cmd_swarm(a: argparse.Namespace) -> int:
         a.key_file,
         str(Path(a.mcap).resolve()) if a.mcap else None,
         a.radio,
+        view,
+        _view_scenario(sc) if view else "",
     )
+
+
+def _view_scenario(sc: Scenario) -> str:
+    """The run's scenario for the live view's watch (its key stays out: the launcher hands
+    the run's key to its children; a netem file by its absolute path)."""
+    from lmswarm.config import NETEM_PRESETS
+
+    netem = sc.comms.netem
+    netem = netem if netem in NETEM_PRESETS else str(Path(netem).resolve())
+    return sc.to_toml(netem=netem, key=False)
 
 
 def cmd_watch(a: argparse.Namespace) -> int:
@@ -731,6 +747,12 @@ def make_parser() -> argparse.ArgumentParser:
                 "or a session of its own over TCP, UDP unicast or a UDP multicast group on lo",
             )
             _key_args(p)
+            p.add_argument(
+                "--foxglove",
+                metavar="[HOST:]PORT",
+                help="serve the run live to Foxglove (a watch child; host 127.0.0.1 unless "
+                "given, port 0 picks a free one)",
+            )
         else:
             _zenoh_args(p, keyed=True)
         p.set_defaults(func=func)

@@ -123,12 +123,37 @@ def world_sink(path: str | None, sc, world, n: int):
     return McapSink(path, sc, world, n)
 
 
+def live_address(text: str) -> tuple[str, int]:
+    """``swarm --foxglove [HOST:]PORT`` -> (host, port), checked before anything starts: a
+    bad address, or one this machine cannot serve at, is one line (exit 2); port 0 becomes a
+    free port (the launcher waits for the view there)."""
+    import socket
+
+    need("foxglove", "viz")
+    need("websockets", "viz")
+    from agents.commands import free_ports
+    from agents.foxglove_live import parse_address
+
+    try:
+        host, port = parse_address(text)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
+    port = port or free_ports(1)[0]
+    with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as s:
+        try:
+            s.bind((host, port))
+        except OSError as e:
+            raise ConfigError(f"--foxglove {text}: cannot serve there: {e.strerror}") from None
+    return host, port
+
+
 def live_view(a: argparse.Namespace, sc, key: bytes | None):
     """``watch --foxglove [HOST:]PORT``: the live Foxglove server (agents/foxglove_live.py),
     or None without the flag. A bad address, or a port in use, is one line (exit 2)."""
     if not a.foxglove:
         return None
     need("foxglove", "viz")
+    need("websockets", "viz")
     import sys
 
     from agents.foxglove_live import FoxgloveLive, parse_address
