@@ -162,6 +162,38 @@ def test_export_mcap_equals_simulate(run, tmp_path, capsys):
     assert [v for _t, v in a["/metrics"]] == [v for _t, v in b["/metrics"]]
 
 
+def test_export_mcap_reads_the_saved_scenario(run, tmp_path, capsys):
+    """``simulate --out`` saves scenario.toml beside result.npz: export needs no flags; a
+    folder saved before it (no scenario.toml) takes the flags as before."""
+    import shutil
+
+    d, rec, *_ = run
+    saved = (d / "out" / "scenario.toml").read_text()
+    assert "particles = 60" in saved and "key" not in saved
+    out = tmp_path / "x.mcap"
+    assert main(["export", "mcap", str(d / "out"), "--out", str(out)]) == 0
+    a, _ = decode_all(out)
+    b, _ = decode_all(rec)
+    assert [v for _t, v in a["/metrics"]] == [v for _t, v in b["/metrics"]]
+    old = tmp_path / "old"
+    shutil.copytree(d / "out", old)
+    (old / "scenario.toml").unlink()
+    assert main(["export", "mcap", str(old)]) == 2  # the paper's scenario: not the run's
+    err = capsys.readouterr().err
+    assert "digest" in err and err.count("\n") == 1
+    assert main(["export", "mcap", str(old), *SC]) == 0
+
+
+def test_a_netem_file_is_saved_beside_the_run(tmp_path, capsys):
+    netem = tmp_path / "lossy.toml"
+    netem.write_text("[netem.link]\nloss = 0.25\n")
+    out = tmp_path / "out"
+    assert main(["simulate", *FAST, "--netem", str(netem), "--out", str(out)]) == 0
+    netem.unlink()  # the folder keeps the link model
+    assert 'netem = "netem.toml"' in (out / "scenario.toml").read_text()
+    assert main(["export", "mcap", str(out)]) == 0
+
+
 def test_export_mcap_mistakes_are_one_line(run, tmp_path, capsys):
     d, *_ = run
     assert main(["export", "mcap", str(tmp_path)]) == 2

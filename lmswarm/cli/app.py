@@ -325,13 +325,30 @@ def _write_run(res, sc: Scenario, out: Path, plot: bool, extra: dict | None = No
     out.mkdir(parents=True, exist_ok=True)
     res.save(out / "result.npz")
     write_json(out / "summary.json", summary_json(res, extra))
-    written = ["result.npz", "summary.json"]
+    written = ["result.npz", "summary.json", *_write_scenario(sc, out)]
     if plot:
         from lmswarm.viz.plots import fig2
 
         fig2(res, out / "fig2.png")
         written.append("fig2.png")
     return [str(out / w) for w in written]
+
+
+def _write_scenario(sc: Scenario, out: Path) -> list[str]:
+    """The run's scenario beside its result (``scenario.toml``, the scenario file format,
+    ``lmswarm export`` reads it), with a netem file's link model copied beside it
+    (``netem.toml``); ``comms.key`` stays out (a secret)."""
+    from lmswarm.config import NETEM_PRESETS
+    from netem import load_netem
+
+    netem = sc.comms.netem
+    written = ["scenario.toml"]
+    if netem not in NETEM_PRESETS:
+        (out / "netem.toml").write_text(load_netem(netem).to_toml())
+        netem = "netem.toml"
+        written.append(netem)
+    (out / "scenario.toml").write_text(sc.to_toml(netem=netem, key=False))
+    return written
 
 
 def cmd_world(a: argparse.Namespace) -> int:

@@ -94,18 +94,25 @@ class SimulateOutputs:
 
 
 def cmd_export_mcap(a: argparse.Namespace) -> int:
-    from lmswarm.cli.flags import scenario_from_args
+    from lmswarm.cli.flags import FLAGS, scenario_from_args
+    from lmswarm.config import Scenario
     from lmswarm.viz.recording import load_run, write_mcap
 
     need("foxglove", "viz")
     folder = Path(a.dir)
     if not (folder / "result.npz").exists():
         raise ConfigError(f"{folder} holds no run (result.npz is missing)")
-    sc = scenario_from_args(a)
+    saved = folder / "scenario.toml"  # written beside result.npz since it exists
+    flags = a.scenario is not None or any(
+        getattr(a, f.dest) is not None for f in FLAGS if f.target is not None
+    )
+    # else the flags: a folder written before scenario.toml, or the user's choice
+    use_saved = saved.exists() and not flags
+    sc = Scenario.from_toml(saved) if use_saved else scenario_from_args(a)
     try:
         res = load_run(folder, sc)
     except ValueError as e:
-        raise ConfigError(str(e)) from None
+        raise ConfigError(f"{saved if use_saved else 'the scenario flags'}: {e}") from None
     out = Path(a.out) if a.out else folder / "run.mcap"
     write_mcap(res, out)
     print(f"wrote {out} ({out.stat().st_size} bytes)")
