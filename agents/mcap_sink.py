@@ -104,5 +104,5 @@ class McapSink:
         t_ns = time.time_ns()
         for level, msg in end_logs(res):
             self.rec.log(t_ns, K, msg, level)
-        self.rec.counters.log({"tick": K, **result_counters(res)}, log_time=t_ns)
+        self.rec.counters.log({"tick": K, **result_counters(res)}, t_ns, K)
         self.rec.close(final_clouds(res))

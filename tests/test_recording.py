@@ -83,6 +83,22 @@ def test_channels_and_schemas(run):
     assert len(msgs["/metrics"]) == K + 1 and len(msgs["/scene/routes"]) == K + 1
 
 
+def test_every_message_has_its_tick_as_mcap_sequence(run):
+    """The pose, plan and point-cloud schemas have no field for the tick: every message's
+    MCAP ``sequence`` is its tick (tick k at k * tick_s of simulated time, tick_s = 1 s)."""
+    _d, rec, every, _z, _s = run
+    for path in (rec, every):
+        n = 0
+        with open(path, "rb") as f:
+            r = make_reader(f)
+            for _schema, channel, m in r.iter_messages():
+                assert m.sequence == m.log_time // 1_000_000_000, channel.topic
+                if channel.message_encoding == "json":
+                    assert json.loads(m.data)["tick"] == m.sequence
+                n += 1
+        assert n > N_AGENTS * (K + 1) * len(PER_AGENT)
+
+
 def test_values_equal_result_npz(run):
     _d, rec, _every, z, s = run
     msgs, _ = decode_all(rec)

@@ -49,12 +49,18 @@ def test_swarm_mcap_equals_result_npz(tmp_path):
     with open(rec, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory(), JsonDecoder()])
         topics = {c.topic for c in reader.get_summary().channels.values()}
+        seq: dict[int, set] = {}  # log time -> the sequences of its messages
         for _s, c, m, dec in reader.iter_decoded_messages(log_time_order=True):
             msgs.setdefault(c.topic, []).append((m.log_time, dec))
+            seq.setdefault(m.log_time, set()).add(m.sequence)
+            if isinstance(dec, dict) and "tick" in dec:
+                assert m.sequence == dec["tick"], c.topic
     assert {f"/agents/{i}/{c}" for i in (0, 1) for c in ("pose", "estimate", "particles")} <= topics
     K = 5
     metrics = [v for _t, v in msgs["/metrics"]]
     assert [v["tick"] for v in metrics] == list(range(K + 1))  # the tick in every message
+    # every message of a tick (one wall-clock time) has the tick as its MCAP sequence
+    assert [seq[t] for t, _v in msgs["/metrics"]] == [{k} for k in range(K + 1)]
     times = [t for t, _v in msgs["/metrics"]]
     assert times == sorted(times) and times[-1] - times[0] < 120e9  # wall clock, ns
     for i in (0, 1):

@@ -32,8 +32,9 @@ topic                          schema                what
 =============================  ====================  =======================================
 
 Timestamps: a message of tick k is logged at the tick's time, k * tick_s of simulated time
-(simulator) or the wall clock when the world closed the tick (swarm); the tick is in every
-JSON message, every scene entity's metadata and every log line.
+(simulator) or the wall clock when the world closed the tick (swarm); in a file every
+message's MCAP ``sequence`` is its tick (written with the ``mcap`` package's writer), and the
+tick is also in every JSON message, every scene entity's metadata and every log line.
 """
 
 from __future__ import annotations
@@ -147,6 +148,75 @@ def fov_points(s: np.ndarray, half_angle: float, radius: float) -> np.ndarray:
     return np.vstack([s[:2], arc, s[:2]])
 
 
+class _McapFile:
+    """The recording's file, written with the ``mcap`` package's writer (not the Foxglove
+    SDK's, which numbers each channel's messages itself): every message's ``sequence`` is
+    its tick. Chunks of up to 1 MiB, zstd; :meth:`flush` ends the chunk in progress."""
+
+    def __init__(self, path: Path):
+        from mcap.writer import CompressionType, Writer
+
+        from lmswarm._version import __version__
+
+        self.f = open(path, "wb")  # noqa: SIM115 (closed by close)
+        self.w = Writer(self.f, compression=CompressionType.ZSTD)
+        self.w.start(profile="", library=f"lmswarm {__version__}")
+        self.schemas: dict[str, int] = {}
+
+    def channel(self, topic: str, schema: Any, message_encoding: str) -> int:
+        """A channel of ``schema`` (a ``foxglove.Schema``), registered once per name."""
+        sid = self.schemas.get(schema.name)
+        if sid is None:
+            sid = self.w.register_schema(schema.name, schema.encoding, bytes(schema.data))
+            self.schemas[schema.name] = sid
+        return self.w.register_channel(topic, message_encoding, sid)
+
+    def write(self, channel: int, t_ns: int, k: int, data: bytes) -> None:
+        self.w.add_message(channel, log_time=t_ns, data=data, publish_time=t_ns, sequence=k)
+
+    def flush(self) -> None:
+        self.w.flush()
+
+    def close(self) -> None:
+        self.w.finish()
+        self.f.close()
+
+
+class _Topic:
+    """One channel of the recording: the SDK's (the live server listens on its context),
+    or a channel of the file (``out``, id ``cid``), whose messages carry the tick as their
+    MCAP sequence."""
+
+    def __init__(self, sdk: Any, out: _McapFile | None = None, cid: int = 0):
+        self.sdk, self.out, self.cid = sdk, out, cid
+
+    def log(self, msg: Any, t_ns: int, k: int) -> None:
+        """``msg`` (a Foxglove message, or a dict for a JSON channel) of tick k at t_ns."""
+        if self.out is None:
+            self.sdk.log(msg, log_time=t_ns)
+            return
+        data = _json(msg) if isinstance(msg, dict) else msg.encode()
+        self.out.write(self.cid, t_ns, k, data)
+
+
+def _json(msg: Any) -> bytes:
+    """Compact JSON; a non-finite float is null (JSON has no NaN)."""
+
+    def clean(v: Any) -> Any:
+        if isinstance(v, float):
+            return v if math.isfinite(v) else None
+        if isinstance(v, dict):
+            return {k: clean(t) for k, t in v.items()}
+        if isinstance(v, (list, tuple)):
+            return [clean(t) for t in v]
+        return v
+
+    try:
+        return json.dumps(msg, separators=(",", ":"), allow_nan=False).encode()
+    except ValueError:
+        return json.dumps(clean(msg), separators=(",", ":"), allow_nan=False).encode()
+
+
 class Recording:
     """An MCAP file being written, one tick at a time (:meth:`tick`); a ``live`` one is
     flushed after every tick, so a process killed mid-run leaves every tick before the kill
@@ -180,40 +250,49 @@ class Recording:
         self.live = live
         self.target = np.asarray(target, dtype=float)
         self.ctx = fg.Context()
-        self.writer = (
-            None
-            if path is None
-            else fg.open_mcap(Path(path), allow_overwrite=True, context=self.ctx)
-        )
-        ctx = self.ctx
+        self.out = None if path is None else _McapFile(Path(path))
+        out, ctx = self.out, self.ctx
 
-        def json_channel(topic: str, schema: dict) -> Any:
+        def typed(topic: str, channel: Any, message: Any) -> _Topic:
+            """A channel of a Foxglove schema (protobuf): ``channel`` the SDK's class for
+            the live server, ``message`` the message class for the file."""
+            if out is None:
+                return _Topic(channel(topic, context=ctx))
+            schema = message.get_schema()
+            return _Topic(None, out, out.channel(topic, schema, "protobuf"))
+
+        def json_channel(topic: str, schema: dict) -> _Topic:
             s = fg.Schema(
                 name=schema["title"], encoding="jsonschema", data=json.dumps(schema).encode()
             )
-            return fg.Channel(topic, schema=s, message_encoding="json", context=ctx)
+            if out is None:
+                return _Topic(fg.Channel(topic, schema=s, message_encoding="json", context=ctx))
+            return _Topic(None, out, out.channel(topic, s, "json"))
 
-        self.pose = [C.PoseInFrameChannel(f"/agents/{i}/pose", context=ctx) for i in range(n)]
-        self.plan = [C.PosesInFrameChannel(f"/agents/{i}/plan", context=ctx) for i in range(n)]
+        ag = range(n)
+        self.pose = [typed(f"/agents/{i}/pose", C.PoseInFrameChannel, M.PoseInFrame) for i in ag]
+        self.plan = [typed(f"/agents/{i}/plan", C.PosesInFrameChannel, M.PosesInFrame) for i in ag]
         self.estimate = [
-            C.SceneUpdateChannel(f"/agents/{i}/estimate", context=ctx) for i in range(n)
+            typed(f"/agents/{i}/estimate", C.SceneUpdateChannel, M.SceneUpdate) for i in ag
         ]
-        self.fov = [C.SceneUpdateChannel(f"/agents/{i}/fov", context=ctx) for i in range(n)]
+        self.fov = [typed(f"/agents/{i}/fov", C.SceneUpdateChannel, M.SceneUpdate) for i in ag]
         self.measurement = [
-            json_channel(f"/agents/{i}/measurement", MEASUREMENT_SCHEMA) for i in range(n)
+            json_channel(f"/agents/{i}/measurement", MEASUREMENT_SCHEMA) for i in ag
         ]
-        self.cloud = [C.PointCloudChannel(f"/agents/{i}/particles", context=ctx) for i in range(n)]
-        self.area = C.SceneUpdateChannel("/scene/area", context=ctx)
-        self.emitter = C.SceneUpdateChannel("/scene/emitter", context=ctx)
-        self.routes = C.SceneUpdateChannel("/scene/routes", context=ctx)
+        self.cloud = [
+            typed(f"/agents/{i}/particles", C.PointCloudChannel, M.PointCloud) for i in ag
+        ]
+        self.area = typed("/scene/area", C.SceneUpdateChannel, M.SceneUpdate)
+        self.emitter = typed("/scene/emitter", C.SceneUpdateChannel, M.SceneUpdate)
+        self.routes = typed("/scene/routes", C.SceneUpdateChannel, M.SceneUpdate)
         self.metrics = json_channel("/metrics", METRICS_SCHEMA)
         self.counters = json_channel("/counters", COUNTERS_SCHEMA)
-        self.logs = C.LogChannel("/log", context=ctx)
+        self.logs = typed("/log", C.LogChannel, M.Log)
         from lmswarm.model.quantizer import Quantizer
 
         self.L = Quantizer(sc.quantizer, sc.seeker, sc.prior).L
         self.route: list[list[tuple[float, float]]] = [[] for _ in range(n)]
-        self.last_t_ns = t0_ns
+        self.last_t_ns, self.last_k = t0_ns, 0
         self._scene(t0_ns)
 
     # -- primitives ---------------------------------------------------------------------------
@@ -263,7 +342,8 @@ class Recording:
         grey = M.Color(r=0.6, g=0.6, b=0.6, a=1.0)
         self.area.log(
             self._entity(t_ns, "area", 0, {"half_width": a}, lines=[self._line(box, grey, True)]),
-            log_time=t_ns,
+            t_ns,
+            0,
         )
         r = self.target
         size = 0.02 * a
@@ -273,7 +353,7 @@ class Recording:
             color=M.Color(r=0.0, g=0.0, b=0.0, a=1.0),
         )
         meta = {"x": float(r[0]), "y": float(r[1]), "alpha": float(r[2])}
-        self.emitter.log(self._entity(t_ns, "emitter", 0, meta, spheres=[star]), log_time=t_ns)
+        self.emitter.log(self._entity(t_ns, "emitter", 0, meta, spheres=[star]), t_ns, 0)
 
     # -- one tick ------------------------------------------------------------------------------
     def tick(
@@ -306,15 +386,14 @@ class Recording:
                 continue
             self.route[i].append((float(s[0]), float(s[1])))
             self.pose[i].log(
-                M.PoseInFrame(timestamp=ts, frame_id="scene", pose=self._pose(*s[:3])),
-                log_time=t_ns,
+                M.PoseInFrame(timestamp=ts, frame_id="scene", pose=self._pose(*s[:3])), t_ns, k
             )
             if plans is not None:
                 A = plans[i][plans[i] >= 0]
                 path = rollout(s, A[None, :], sc.dynamics)[0] if A.size else np.empty((0, 4))
                 poses = [self._pose(*p[:3]) for p in (s, *path)]
                 self.plan[i].log(
-                    M.PosesInFrame(timestamp=ts, frame_id="scene", poses=poses), log_time=t_ns
+                    M.PosesInFrame(timestamp=ts, frame_id="scene", poses=poses), t_ns, k
                 )
             if np.isfinite(est[i]).all() and np.isfinite(cov[i]).all():
                 e, c = est[i], cov[i]
@@ -334,14 +413,16 @@ class Recording:
                 ring = self._line(ellipse_points(e, c), self._color(i), loop=True)
                 self.estimate[i].log(
                     self._entity(t_ns, f"agent{i}/estimate", k, meta, spheres=[dot], lines=[ring]),
-                    log_time=t_ns,
+                    t_ns,
+                    k,
                 )
             wedge = fov_points(s, sc.seeker.fov, sc.seeker.range_max)
             self.fov[i].log(
                 self._entity(
                     t_ns, f"agent{i}/fov", k, lines=[self._line(wedge, self._color(i, 0.4))]
                 ),
-                log_time=t_ns,
+                t_ns,
+                k,
             )
             o = int(outcomes[i])
             det = 0 <= o < self.L * self.L
@@ -354,17 +435,18 @@ class Recording:
                     "rss_cell": o // self.L if det else None,
                     "bearing_cell": o % self.L if det else None,
                 },
-                log_time=t_ns,
+                t_ns,
+                k,
             )
             cloud = clouds[i] if clouds is not None else None
             if cloud is not None:
-                self._cloud(i, t_ns, *cloud)
+                self._cloud(i, t_ns, k, *cloud)
         lines = [
             self._line(np.array(r), self._color(i), thickness=1.5)
             for i, r in enumerate(self.route)
             if len(r) >= 2
         ]
-        self.routes.log(self._entity(t_ns, "routes", k, lines=lines), log_time=t_ns)
+        self.routes.log(self._entity(t_ns, "routes", k, lines=lines), t_ns, k)
         self.metrics.log(
             {
                 "tick": k,
@@ -377,15 +459,16 @@ class Recording:
                 if decision_s is not None
                 else [],
             },
-            log_time=t_ns,
+            t_ns,
+            k,
         )
         if counters is not None:
-            self.counters.log({"tick": k, **counters}, log_time=t_ns)
-        self.last_t_ns = t_ns
-        if self.live and self.writer is not None:
-            self.writer.flush()
+            self.counters.log({"tick": k, **counters}, t_ns, k)
+        self.last_t_ns, self.last_k = t_ns, k
+        if self.live and self.out is not None:
+            self.out.flush()
 
-    def _cloud(self, i: int, t_ns: int, X: np.ndarray, W: np.ndarray) -> None:
+    def _cloud(self, i: int, t_ns: int, k: int, X: np.ndarray, W: np.ndarray) -> None:
         """Agent i's particles X (N, 3) and weights W (N,) as x, y, alpha, weight float32."""
         M = self.M
         f32 = M.PackedElementFieldNumericType.Float32
@@ -403,7 +486,8 @@ class Recording:
                 fields=fields,
                 data=data,
             ),
-            log_time=t_ns,
+            t_ns,
+            k,
         )
 
     def log(self, t_ns: int, k: int, message: str, level: str = "info") -> None:
@@ -424,7 +508,8 @@ class Recording:
                 file="",
                 line=0,
             ),
-            log_time=t_ns,
+            t_ns,
+            k,
         )
 
     def close(self, clouds: Sequence[tuple[np.ndarray, np.ndarray] | None] | None = None) -> None:
@@ -432,9 +517,9 @@ class Recording:
         if clouds is not None and not self.every:
             for i, c in enumerate(clouds):
                 if c is not None:
-                    self._cloud(i, self.last_t_ns, *c)
-        if self.writer is not None:
-            self.writer.close()
+                    self._cloud(i, self.last_t_ns, self.last_k, *c)
+        if self.out is not None:
+            self.out.close()
 
 
 def final_clouds(res: RunResult) -> list[tuple[np.ndarray, np.ndarray] | None]:
