@@ -144,3 +144,36 @@ def test_missing_pyarrow_is_one_line(tmp_path, capsys, monkeypatch):
     assert capsys.readouterr().err == (
         'lmswarm: error: Parquet output needs pyarrow: pip install "lmswarm[data]"\n'
     )
+
+
+def test_docs_one_liner_reproduces_the_published_row(monkeypatch):
+    """docs/data.md's pandas line, run as written there on the committed
+    docs/studies/loss/replicates.parquet, gives the row of the committed report.md: n, the
+    median and the mean of the final RMSE (3 significant digits), and the mean's Student-t
+    interval from the standard error."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    monkeypatch.chdir(root)
+    doc = (root / "docs" / "data.md").read_text()
+    lines = [ln.strip()[4:] for ln in doc.splitlines() if ln.strip().startswith(">>> pd.")]
+    (line,) = [ln for ln in lines if "docs/studies/loss/replicates.parquet" in ln]
+    got = eval(line, {"pd": pd})  # the documented expression itself
+    cell = re.search(r'\.loc\["([^"]+)"\]', line).group(1)
+    loss, window = (float(v.split("=")[1]) for v in cell.split(","))
+    report = (root / "docs" / "studies" / "loss" / "report.md").read_text()
+    table = report.split("## Error and time to localize")[1].split("\n## ")[0]
+    rows = [ln.strip("|").split("|") for ln in table.splitlines() if ln.startswith("| ")]
+    head = [h.strip() for h in rows[0]]
+    row = next(
+        dict(zip(head, (c.strip() for c in r), strict=True))
+        for r in rows[2:]
+        if r[0].strip() not in ("perfect", "alone") and (float(r[0]), float(r[1])) == (loss, window)
+    )
+    assert int(got["count"]) == int(row["n"]) == 20
+    median = row["final RMSE median"].split(" [")[0]
+    mean, interval = row["final RMSE mean"].split(" [")
+    assert f"{got['median']:.3g}" == median and f"{got['mean']:.3g}" == mean
+    t = 2.0930240544083087  # t(0.975, 19)
+    lo, hi = got["mean"] - t * got["sem"], got["mean"] + t * got["sem"]
+    assert f"{lo:.3g}, {hi:.3g}]" == interval
