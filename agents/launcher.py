@@ -1,4 +1,5 @@
-"""``lmswarm swarm``: the world and N agent processes on loopback, and their clean lifecycle.
+"""``lmswarm swarm``: the world and N agent processes on loopback (with ``--foxglove``, a
+``watch --foxglove`` child serving the live view, started first), and their clean lifecycle.
 
 The children are wired and started by :mod:`agents.commands`. Unless ``--insecure``, the run
 has a swarm key (fresh and random unless given), handed to the children in their environment

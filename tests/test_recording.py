@@ -273,3 +273,10 @@ def test_missing_extra_is_one_line(tmp_path, capsys, monkeypatch):
     err = capsys.readouterr().err
     assert err == 'lmswarm: error: this needs foxglove: pip install "lmswarm[viz]"\n'
     assert not (tmp_path / "x.mcap").exists()
+
+
+def test_json_messages_take_numpy_scalars_and_write_non_finite_as_null():
+    from lmswarm.viz.recording import _json
+
+    msg = {"a": np.int64(3), "b": [np.float32("nan"), 1.5, math.inf], "c": {"d": np.float64(2)}}
+    assert json.loads(_json(msg)) == {"a": 3, "b": [None, 1.5, None], "c": {"d": 2.0}}

@@ -199,10 +199,20 @@ class _Topic:
         self.out.write(self.cid, t_ns, k, data)
 
 
+def _scalar(v: Any) -> Any:
+    """A numpy scalar as the Python number JSON takes (TypeError for anything else)."""
+    if isinstance(v, np.generic):
+        return v.item()
+    raise TypeError(f"{type(v).__name__} is not JSON")
+
+
 def _json(msg: Any) -> bytes:
-    """Compact JSON; a non-finite float is null (JSON has no NaN)."""
+    """Compact JSON (numpy scalars as numbers); a non-finite float is null (JSON has no
+    NaN)."""
 
     def clean(v: Any) -> Any:
+        if isinstance(v, np.generic):
+            v = v.item()
         if isinstance(v, float):
             return v if math.isfinite(v) else None
         if isinstance(v, dict):
@@ -212,7 +222,7 @@ def _json(msg: Any) -> bytes:
         return v
 
     try:
-        return json.dumps(msg, separators=(",", ":"), allow_nan=False).encode()
+        return json.dumps(msg, separators=(",", ":"), allow_nan=False, default=_scalar).encode()
     except ValueError:
         return json.dumps(clean(msg), separators=(",", ":"), allow_nan=False).encode()
 
