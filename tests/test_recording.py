@@ -83,6 +83,22 @@ def test_channels_and_schemas(run):
     assert len(msgs["/metrics"]) == K + 1 and len(msgs["/scene/routes"]) == K + 1
 
 
+def test_every_message_has_its_tick_as_mcap_sequence(run):
+    """The pose, plan and point-cloud schemas have no field for the tick: every message's
+    MCAP ``sequence`` is its tick (tick k at k * tick_s of simulated time, tick_s = 1 s)."""
+    _d, rec, every, _z, _s = run
+    for path in (rec, every):
+        n = 0
+        with open(path, "rb") as f:
+            r = make_reader(f)
+            for _schema, channel, m in r.iter_messages():
+                assert m.sequence == m.log_time // 1_000_000_000, channel.topic
+                if channel.message_encoding == "json":
+                    assert json.loads(m.data)["tick"] == m.sequence
+                n += 1
+        assert n > N_AGENTS * (K + 1) * len(PER_AGENT)
+
+
 def test_values_equal_result_npz(run):
     _d, rec, _every, z, s = run
     msgs, _ = decode_all(rec)
@@ -162,6 +178,38 @@ def test_export_mcap_equals_simulate(run, tmp_path, capsys):
     assert [v for _t, v in a["/metrics"]] == [v for _t, v in b["/metrics"]]
 
 
+def test_export_mcap_reads_the_saved_scenario(run, tmp_path, capsys):
+    """``simulate --out`` saves scenario.toml beside result.npz: export needs no flags; a
+    folder saved before it (no scenario.toml) takes the flags as before."""
+    import shutil
+
+    d, rec, *_ = run
+    saved = (d / "out" / "scenario.toml").read_text()
+    assert "particles = 60" in saved and "key" not in saved
+    out = tmp_path / "x.mcap"
+    assert main(["export", "mcap", str(d / "out"), "--out", str(out)]) == 0
+    a, _ = decode_all(out)
+    b, _ = decode_all(rec)
+    assert [v for _t, v in a["/metrics"]] == [v for _t, v in b["/metrics"]]
+    old = tmp_path / "old"
+    shutil.copytree(d / "out", old)
+    (old / "scenario.toml").unlink()
+    assert main(["export", "mcap", str(old)]) == 2  # the paper's scenario: not the run's
+    err = capsys.readouterr().err
+    assert "digest" in err and err.count("\n") == 1
+    assert main(["export", "mcap", str(old), *SC]) == 0
+
+
+def test_a_netem_file_is_saved_beside_the_run(tmp_path, capsys):
+    netem = tmp_path / "lossy.toml"
+    netem.write_text("[netem.link]\nloss = 0.25\n")
+    out = tmp_path / "out"
+    assert main(["simulate", *FAST, "--netem", str(netem), "--out", str(out)]) == 0
+    netem.unlink()  # the folder keeps the link model
+    assert 'netem = "netem.toml"' in (out / "scenario.toml").read_text()
+    assert main(["export", "mcap", str(out)]) == 0
+
+
 def test_export_mcap_mistakes_are_one_line(run, tmp_path, capsys):
     d, *_ = run
     assert main(["export", "mcap", str(tmp_path)]) == 2
@@ -225,3 +273,10 @@ def test_missing_extra_is_one_line(tmp_path, capsys, monkeypatch):
     err = capsys.readouterr().err
     assert err == 'lmswarm: error: this needs foxglove: pip install "lmswarm[viz]"\n'
     assert not (tmp_path / "x.mcap").exists()
+
+
+def test_json_messages_take_numpy_scalars_and_write_non_finite_as_null():
+    from lmswarm.viz.recording import _json
+
+    msg = {"a": np.int64(3), "b": [np.float32("nan"), 1.5, math.inf], "c": {"d": np.float64(2)}}
+    assert json.loads(_json(msg)) == {"a": 3, "b": [None, 1.5, None], "c": {"d": 2.0}}

@@ -94,18 +94,25 @@ class SimulateOutputs:
 
 
 def cmd_export_mcap(a: argparse.Namespace) -> int:
-    from lmswarm.cli.flags import scenario_from_args
+    from lmswarm.cli.flags import FLAGS, scenario_from_args
+    from lmswarm.config import Scenario
     from lmswarm.viz.recording import load_run, write_mcap
 
     need("foxglove", "viz")
     folder = Path(a.dir)
     if not (folder / "result.npz").exists():
         raise ConfigError(f"{folder} holds no run (result.npz is missing)")
-    sc = scenario_from_args(a)
+    saved = folder / "scenario.toml"  # written beside result.npz since it exists
+    flags = a.scenario is not None or any(
+        getattr(a, f.dest) is not None for f in FLAGS if f.target is not None
+    )
+    # else the flags: a folder written before scenario.toml, or the user's choice
+    use_saved = saved.exists() and not flags
+    sc = Scenario.from_toml(saved) if use_saved else scenario_from_args(a)
     try:
         res = load_run(folder, sc)
     except ValueError as e:
-        raise ConfigError(str(e)) from None
+        raise ConfigError(f"{saved if use_saved else 'the scenario flags'}: {e}") from None
     out = Path(a.out) if a.out else folder / "run.mcap"
     write_mcap(res, out)
     print(f"wrote {out} ({out.stat().st_size} bytes)")
@@ -123,12 +130,37 @@ def world_sink(path: str | None, sc, world, n: int):
     return McapSink(path, sc, world, n)
 
 
+def live_address(text: str) -> tuple[str, int]:
+    """``swarm --foxglove [HOST:]PORT`` -> (host, port), checked before anything starts: a
+    bad address, or one this machine cannot serve at, is one line (exit 2); port 0 becomes a
+    free port (the launcher waits for the view there)."""
+    import socket
+
+    need("foxglove", "viz")
+    need("websockets", "viz")
+    from agents.commands import free_ports
+    from agents.foxglove_live import parse_address
+
+    try:
+        host, port = parse_address(text)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
+    port = port or free_ports(1)[0]
+    with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as s:
+        try:
+            s.bind((host, port))
+        except OSError as e:
+            raise ConfigError(f"--foxglove {text}: cannot serve there: {e.strerror}") from None
+    return host, port
+
+
 def live_view(a: argparse.Namespace, sc, key: bytes | None):
     """``watch --foxglove [HOST:]PORT``: the live Foxglove server (agents/foxglove_live.py),
     or None without the flag. A bad address, or a port in use, is one line (exit 2)."""
     if not a.foxglove:
         return None
     need("foxglove", "viz")
+    need("websockets", "viz")
     import sys
 
     from agents.foxglove_live import FoxgloveLive, parse_address
