@@ -218,6 +218,31 @@ def _start_view(
         print("lmswarm swarm: the live view is not serving; the run goes on", file=sys.stderr)
 
 
+def _supervise(kids: Children, notice: ExitNotice, reported: set[str], failed: list[str]) -> int:
+    """Poll the children until the world exits; returns 0 when it ended well, else the
+    launcher's exit code. An agent that exits with an error is reported once (named in
+    ``failed``) and the world told to stop waiting for it; a live view that dies is reported
+    and the run goes on."""
+    while True:
+        wrc = kids.procs["world"].poll()
+        for name, p in kids.procs.items():
+            rc = p.poll()
+            if name != "world" and rc not in (None, 0) and name not in reported:
+                reported.add(name)
+                print(f"lmswarm swarm: {name} exited with code {rc}", file=sys.stderr)
+                if name.startswith("agent "):
+                    failed.append(name)
+                    if wrc is None:  # the world stops waiting for it
+                        notice.exited(int(name.split()[1]), rc)
+        if wrc is not None:
+            if wrc != 0:
+                print(f"lmswarm swarm: the world exited with code {wrc}", file=sys.stderr)
+                return 130 if wrc == 130 else 1
+            return 0
+        notice.poll()
+        time.sleep(0.05)
+
+
 def run_swarm(
     passthrough: list[str],
     n_agents: int,
@@ -303,23 +328,9 @@ def run_swarm(
                 ),
             )
         reported: set[str] = set()
-        while True:
-            wrc = kids.procs["world"].poll()
-            for name, p in kids.procs.items():
-                rc = p.poll()
-                if name != "world" and rc not in (None, 0) and name not in reported:
-                    reported.add(name)
-                    failed.append(name)
-                    print(f"lmswarm swarm: {name} exited with code {rc}", file=sys.stderr)
-                    if wrc is None:  # the world stops waiting for it
-                        notice.exited(int(name.split()[1]), rc)
-            if wrc is not None:
-                if wrc != 0:
-                    print(f"lmswarm swarm: the world exited with code {wrc}", file=sys.stderr)
-                    return 130 if wrc == 130 else 1
-                break
-            notice.poll()
-            time.sleep(0.05)
+        wrc = _supervise(kids, notice, reported, failed)
+        if wrc != 0:
+            return wrc
         # the world is done: agents got its stop tick and leave by themselves
         end = time.monotonic() + 5.0
         for name, p in kids.procs.items():
