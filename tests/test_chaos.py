@@ -90,13 +90,15 @@ class Attacker:
 def attack(tmp_path):
     made: list[Attacker] = []
 
-    def make(steps: int, name: str, **kw) -> tuple[Swarm, Attacker]:
-        sw = Swarm(tmp_path / name, N, ["--steps", str(steps), *FAST], name, start=False, **kw)
+    def make(steps: int, name: str, extra=(), **kw) -> tuple[Swarm, Attacker]:
+        args = ["--steps", str(steps), *FAST, *extra]
+        sw = Swarm(tmp_path / name, N, args, name, start=False, **kw)
         a = Attacker(sw)
         made.append(a)
         sw.start_agents()
         return sw, a
 
+    make.tmp = tmp_path  # type: ignore[attr-defined]
     yield make
     for a in made:
         a.close()
@@ -381,7 +383,12 @@ def test_flood_on_a_psi_key_costs_time_not_results(attack):
     """4 s of forged and junk packets on psi/1 at about 20k per second (the issue's flood):
     the run completes with the clean RMSE; the refusals are counted."""
     steps = 30
-    sw, a = attack(steps, "flood")
+    # the flood costs the agents CPU, so on a loaded machine a plan can miss the default 0.1 s
+    # round deadline and be planned around (a changed result that is time, not the flood's
+    # packets): a 2 s round keeps the schedule the simulator's, whatever the load
+    toml = attack.tmp / "slow-rounds.toml"
+    toml.write_text("[timing]\ndeadline_s = 2.0\n")
+    sw, a = attack(steps, "flood", extra=["--scenario", str(toml)])
     a.wait_tick(1)
     key = P.key(sw.swarm, "psi", 1)
     pub = a.s.declare_publisher(key, congestion_control=zenoh.CongestionControl.DROP)
@@ -398,6 +405,7 @@ def test_flood_on_a_psi_key_costs_time_not_results(attack):
     rc, _, err = sw.wait(120)
     assert rc == 0, err
     s = _summary(sw)
+    assert s["missed_plans"] == [0] * N
     assert s["rmse"] == pytest.approx(clean_rmse(steps), rel=1e-9)
     assert sum(s["rejected"]) + sum(s["stale"]) + sum(s["future"]) > sent // 10
     print(f"flood: {sent} packets put, run wall {s['wall_s']:.1f} s")
