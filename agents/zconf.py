@@ -18,6 +18,12 @@ import zenoh
 from agents import certs
 
 BLOCK_MS = 250.0  # Zenoh's wait_before_close: the longest a blocking send may wait (ms)
+# The radio plane's own session keeps its links up with a keep-alive every quarter lease when
+# idle. At the control plane's 1 s lease that upkeep was about 1.1 kB/s per agent over TCP and
+# 0.4 kB/s over UDP on the wire (docs/studies/radio-emulation), more than a 39 B Psi a tick and
+# the floor below which a real capped radio never came up; the world and the agents learn who
+# is gone from the control plane, so the radio's links may take 10 s to notice a dead peer.
+RADIO_LEASE_MS = 10_000
 
 
 def make_config(

@@ -471,7 +471,7 @@ def _radio(a: argparse.Namespace, role: str, n: int, key: bytes | None):
     too: mutual TLS on ``tls/`` endpoints, or user/password from the swarm key on unicast
     ``udp/`` ones, with the radio plane's access rules (:mod:`agents.zconf`)."""
     from agents.wire import WireCounter, port_of
-    from agents.zconf import harden, harden_udp_radio, make_config, radio_kind
+    from agents.zconf import RADIO_LEASE_MS, harden, harden_udp_radio, make_config, radio_kind
 
     def ports(eps: list[str]) -> set[int]:
         return {p for e in eps if e.startswith(("tcp/", "tls/")) and (p := port_of(e)) is not None}
@@ -486,7 +486,9 @@ def _radio(a: argparse.Namespace, role: str, n: int, key: bytes | None):
         except ValueError as e:
             raise ConfigError(str(e)) from None
     try:
-        conf = make_config(a.radio_listen, a.radio_connect, autoconnect=False)
+        conf = make_config(
+            a.radio_listen, a.radio_connect, lease_ms=RADIO_LEASE_MS, autoconnect=False
+        )
     except Exception as e:  # zenoh reports bad endpoints as plain exceptions
         raise ConfigError(f"radio plane: {_first(e)}") from None
     if kind == "tls":
