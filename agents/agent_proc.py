@@ -436,7 +436,10 @@ class AgentProcess:
                     item = None
                 if not started and time.monotonic() >= next_hello:
                     hello = P.Hello(self.id, self._seen_peers())  # how many peers it sees
-                    if self.split:  # on the air (read by _on_radio_hi)
+                    # on the air (read by _on_radio_hi): over multicast, where no token is
+                    # declared; elsewhere the radio token says it, and ten puts a second to
+                    # every peer were most of what a capped radio carried before the start
+                    if self.split and self.multicast:
                         self.r.put(P.key(self.swarm, "alive", "radio", self.id), b"")
                     self._put_control(hello)
                     next_hello = time.monotonic() + 0.1
