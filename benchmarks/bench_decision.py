@@ -14,6 +14,13 @@ agents' own CPU-time record of each decision (``AgentCore.decision_cpu``; with t
 their wall-time record). BLAS runs one thread, as in ``lmswarm`` runs (``lmswarm.cli``): a
 second OpenBLAS thread on a shared 2-core machine made the K = 6 figure vary 2x between
 invocations. Every line carries the 1-minute load average when it was printed.
+
+``--kernels numpy|numba`` sets the planner's path (``LMSWARM_KERNELS``; every line says
+which ran: ``"kernels": "numba"`` or ``"numpy"``); ``--interleave`` runs every figure on both
+paths alternately (numpy, numba, numpy, ...), so a change of load falls on both alike.
+``--compile`` times, in fresh interpreters, the compiled kernels' first call (numba's import
+and compilation, or loading them from its disk cache): one line with an empty cache, one with
+the cache it left (``{"bench": "compile", "cache": "empty" | "warm", "cpu_s", "wall_s"}``).
 """
 
 from __future__ import annotations
@@ -22,6 +29,9 @@ import argparse
 import contextlib
 import json
 import os
+import subprocess
+import sys
+import tempfile
 import time
 
 for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
@@ -29,6 +39,7 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import numpy as np  # noqa: E402
 
+from lmswarm import _jit  # noqa: E402
 from lmswarm.config import Scenario  # noqa: E402
 from lmswarm.core.agent import AgentCore, Outgoing  # noqa: E402
 from lmswarm.estimation.filter import ParticleFilter  # noqa: E402
@@ -127,6 +138,56 @@ def bench_bits(
     return out
 
 
+#: the compiled kernels' first call in a fresh interpreter: one planning decision's
+#: rb_information on a small belief, timed around the call only (imports done before)
+COMPILE_CHILD = r"""
+import json, os, time
+import numpy as np
+from lmswarm import _jit
+from lmswarm.config import Scenario
+from lmswarm.model.dynamics import all_sequences, rollout
+from lmswarm.model.seeker import SeekerModel
+from lmswarm.planning.information import rb_information
+assert _jit.enabled()
+sc = Scenario()
+model = SeekerModel(sc.seeker, sc.quantizer, sc.prior)
+rng = np.random.default_rng(0)
+X = np.column_stack([rng.uniform(0, 600, (200, 2)), rng.uniform(20, 25, 200)])
+W = np.full(200, 1 / 200)
+A = all_sequences(3)
+P = rollout(np.array([300.0, 300.0, 0.0, 200.0]), A, sc.dynamics)[..., :3]
+args = (model, X, W, P[0, :1], A, P, 16, rng)
+c0, w0 = time.process_time(), time.perf_counter()
+rb_information(*args)
+c1, w1 = time.process_time(), time.perf_counter()
+rb_information(*args)
+c2 = time.process_time()
+print(json.dumps({"cpu_s": c1 - c0, "wall_s": w1 - w0, "second_call_cpu_s": c2 - c1}))
+"""
+
+
+def bench_compile() -> list[dict]:
+    """The first call's CPU and wall time with an empty numba cache, then with the one it left."""
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="lmswarm-numba-") as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache, LMSWARM_KERNELS="numba")
+        for label in ("empty", "warm"):
+            p = subprocess.run(
+                [sys.executable, "-c", COMPILE_CHILD],
+                env=env,
+                capture_output=True,
+                text=True,
+                check=False,
+            )
+            if p.returncode:
+                raise SystemExit(p.stderr.strip().splitlines()[-1])
+            row = json.loads(p.stdout.splitlines()[-1])
+            rows.append(
+                {"bench": "compile", "cache": label} | {k: round(v, 4) for k, v in row.items()}
+            )
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--particles", type=int, nargs="*", default=None)
@@ -135,19 +196,31 @@ def main() -> None:
     ap.add_argument("--run-steps", type=int, default=100, help="0 skips the full run")
     ap.add_argument("--clock", choices=sorted(CLOCKS), default="wall")
     ap.add_argument("--tail", type=int, nargs="*", default=None, help="planner.tail values")
+    ap.add_argument("--kernels", choices=["numpy", "numba"], default=None)
+    ap.add_argument("--interleave", action="store_true", help="both paths, alternately")
+    ap.add_argument("--compile", action="store_true", help="the kernels' first-call time")
     a = ap.parse_args()
     clock = CLOCKS[a.clock]
+    if a.compile:
+        for row in bench_compile():
+            print(json.dumps(row | {"load1": os.getloadavg()[0]}), flush=True)
+        if a.particles is None and a.bits is None and a.tail is None:
+            return
     if a.particles is None and a.bits is None and a.tail is None:
         a.particles = [200, 1000, 2000]
-    for N in a.particles or []:
-        row = bench(N, a.reps, clock)
-        print(json.dumps(row | {"clock": a.clock, "load1": os.getloadavg()[0]}), flush=True)
-    for m in a.tail or []:
-        row = bench_tail(m, a.reps, clock)
-        print(json.dumps(row | {"clock": a.clock, "load1": os.getloadavg()[0]}), flush=True)
-    for K in a.bits or []:
-        row = bench_bits(K, a.reps, a.run_steps, clock)
-        print(json.dumps(row | {"clock": a.clock, "load1": os.getloadavg()[0]}), flush=True)
+    modes = ["numpy", "numba"] if a.interleave else [a.kernels or _jit.MODE]
+
+    def emit(row: dict) -> None:
+        row |= {"kernels": "numba" if _jit.enabled() else "numpy", "clock": a.clock}
+        print(json.dumps(row | {"load1": os.getloadavg()[0]}), flush=True)
+
+    jobs = [(bench, (N, a.reps, clock)) for N in a.particles or []]
+    jobs += [(bench_tail, (m, a.reps, clock)) for m in a.tail or []]
+    jobs += [(bench_bits, (K, a.reps, a.run_steps, clock)) for K in a.bits or []]
+    for fn, args in jobs:
+        for mode in modes:
+            _jit.MODE = mode
+            emit(fn(*args))
 
 
 if __name__ == "__main__":

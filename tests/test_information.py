@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from scipy.special import xlogy
 
+from lmswarm import _jit
 from lmswarm.config import Scenario
 from lmswarm.estimation.filter import ParticleFilter
 from lmswarm.model.dynamics import all_sequences, rollout
@@ -262,10 +263,14 @@ def _rb_level_by_level(model, X, W, fixed, keys, poses, S, rng, tail=0):
 
 
 @pytest.mark.parametrize("seed, n_fixed, tail", [(0, 0, 0), (1, 3, 0), (2, 9, 2)])
-def test_rb_information_equals_its_level_by_level_form_bit_for_bit(seed, n_fixed, tail):
+def test_rb_information_equals_its_level_by_level_form_bit_for_bit(
+    seed, n_fixed, tail, monkeypatch
+):
     """Every pose of a decision located and its rows read in one call, then sliced per
     level, gives the level-by-level estimate bit for bit (with earlier agents' poses and a
-    tail too): a particle's rows depend on its pose only, whichever path locate takes."""
+    tail too): a particle's rows depend on its pose only, whichever path locate takes. The
+    numpy path (the compiled one is held to its tolerances in test_information_compiled)."""
+    monkeypatch.setattr(_jit, "MODE", "numpy")
     X, W, s = _belief(seed)
     A = all_sequences(3)
     keys, states = A, rollout(s, A, SC.dynamics)

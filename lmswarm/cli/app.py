@@ -761,10 +761,21 @@ def make_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _kernels_checked() -> None:
+    """A bad ``LMSWARM_KERNELS`` (or ``numba`` without numba) is a user mistake: one line."""
+    from lmswarm import _jit
+
+    try:
+        _jit.enabled()
+    except RuntimeError as e:
+        raise ConfigError(str(e)) from None
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = make_parser()
     a = ap.parse_args(argv)
     try:
+        _kernels_checked()
         return a.func(a)
     except ConfigError as e:
         print(f"lmswarm: error: {e}", file=sys.stderr)

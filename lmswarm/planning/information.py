@@ -37,8 +37,9 @@ from functools import lru_cache
 import numpy as np
 from scipy.special import xlogy
 
+from lmswarm import _jit
 from lmswarm.estimation.resampling import systematic
-from lmswarm.model.seeker import SeekerModel
+from lmswarm.model.seeker import CellTables, Located, SeekerModel
 
 #: the last ``tail`` symbols of a candidate (``planner.tail``) are estimated on every
 #: TAIL_THIN-th conditioning sample: S / TAIL_THIN draws
@@ -154,6 +155,8 @@ def rb_information(
     start = np.cumsum([F] + [n for n, *_ in tree])
     nodes = [poses[first, j] for j, (_, first, _, _) in enumerate(tree)]
     loc_all = tab.locate(X, np.concatenate([fixed, *nodes]))  # (F + nodes, N)
+    if _jit.enabled():
+        return _rb_compiled(tab, W, F, tree, loc_all, S, anc, rng, tail)
     # conditioning log-weights, one row per sample; with nothing fixed the rows are equal
     lw = np.log(np.maximum(W, 1e-300))[None, :]
     if F:
@@ -190,6 +193,281 @@ def rb_information(
                 z = tab.sample(loc, anc, U, nd)
                 lw_par = lw_par[par] + np.log(tab.lik(loc, z, nd))  # p(r | z_<=j), unnormalized
                 W_par = _normalize_rows(lw_par)
+    return np.maximum(total, 0.0)
+
+
+# -- the compiled path (lmswarm._jit: numba installed and LMSWARM_KERNELS != numpy) ---------
+@lru_cache(maxsize=8)
+def _bands(tab: CellTables) -> tuple[np.ndarray, np.ndarray]:
+    """For each row of ``tab.RX`` the first and last rss node with nonzero mass, ``(Gm + 1,)``
+    each (an empty band, first > last, for the zero row): the masses are 0 elsewhere."""
+    has = tab.RX[:, 3:] > 0
+    any_ = has.any(axis=1)
+    lo = np.where(any_, has.argmax(axis=1), 1)
+    hi = np.where(any_, has.shape[1] - 1 - has[:, ::-1].argmax(axis=1), 0)
+    return lo.astype(np.int64), hi.astype(np.int64)
+
+
+def _rb_compiled(
+    tab: CellTables,
+    W: np.ndarray,
+    F: int,
+    tree,
+    loc_all: Located,
+    S: int,
+    anc: np.ndarray,
+    rng: np.random.Generator,
+    tail: int,
+) -> np.ndarray:
+    """:func:`rb_information` by the compiled kernels :func:`_rb_marginals` and
+    :func:`_rb_total`, from the located poses
+    (the fixed ones first, then each level's nodes) and the conditioning ancestors ``anc``.
+
+    The conditioning outcomes are drawn here, by :meth:`CellTables.sample` from the same
+    uniforms in the same order as the numpy path (so the same outcomes and the generator left
+    in the same state); the kernel evaluates eqs. 12-15 in float64 (``docs/performance.md``)."""
+    M = len(tree)
+    n = [lv[0] for lv in tree]
+    start = np.cumsum([0, *n])  # node offsets, level by level
+    # the samples' ancestors and uniforms, drawn as the numpy path draws them: the fixed
+    # poses' (F, S, 3), then one (S_j, 3) per level that has children (thinned at the tail)
+    Uf = rng.random((F, S, 3)) if F else None
+    anc0, ancs, Us = anc, [], []
+    for j in range(M - 1):
+        if j + 1 == M - tail:
+            anc = anc[::TAIL_THIN]
+        ancs.append(anc)
+        Us.append(rng.random((len(anc), 3)))
+    Z = np.zeros((int(start[-1]), S), dtype=np.int64)  # each node's outcomes (none at the last)
+    Zf = np.zeros((F, S), dtype=np.int64)
+    # one draw per group of poses sharing the ancestors: the fixed poses and the levels
+    # before the tail, then the tail's levels (elementwise, so the outcomes of a pose do not
+    # depend on the poses drawn beside it)
+    thin = [tail > 0 and j + 1 >= M - tail for j in range(M - 1)]
+    for t in (False, True):
+        js = [j for j in range(M - 1) if thin[j] == t]
+        parts = [(np.arange(F), Uf, -1)] if F and not t else []
+        for j in js:
+            U = np.broadcast_to(Us[j][None], (n[j], len(ancs[j]), 3))
+            parts.append((np.arange(F + start[j], F + start[j + 1]), U, j))
+        if not parts:
+            continue
+        loc = loc_all.take(np.concatenate([p[0] for p in parts]))
+        a = ancs[js[0]] if t else anc0
+        z = tab.sample(loc, a, np.concatenate([p[1] for p in parts]), tab.no_detection(loc))
+        k = 0
+        for rows, _, j in parts:
+            if j < 0:
+                Zf[:] = z[k : k + F]
+            else:
+                Z[start[j] : start[j + 1], : z.shape[1]] = z[k : k + n[j]]
+            k += len(rows)
+    par = np.concatenate([np.asarray(p, dtype=np.int64) for *_, p in tree])
+    inv = np.stack([np.asarray(i, dtype=np.int64) for _, _, i, _ in tree])
+    srows = np.array([S if F else 1, *(len(a) for a in ancs)], dtype=np.int64)
+    stride = np.array([TAIL_THIN if j + 1 == M - tail else 1 for j in range(M)], dtype=np.int64)
+    lo, hi = _bands(tab)
+    i, jj = loc_all.i, loc_all.j
+    buf, off, qa, qw, side, roff = _rb_marginals(
+        np.ascontiguousarray(W, dtype=float),
+        np.ascontiguousarray(i[:F]),
+        np.ascontiguousarray(jj[:F]),
+        Zf,
+        np.ascontiguousarray(i[F:]),
+        np.ascontiguousarray(jj[F:]),
+        Z,
+        tab.RX,
+        tab.BX,
+        tab._Rf,
+        tab._Bf,
+        lo,
+        hi,
+        tab.L,
+        tab._zero,
+        start.astype(np.int64),
+        par,
+        srows,
+        stride,
+    )
+    logbuf = np.maximum(buf, _TINY32)  # the floor _information puts under p before its log
+    np.log(logbuf, out=logbuf)
+    return _rb_total(buf, logbuf, off, qa, qw, side, roff, _wq(tab), start.astype(np.int64), inv)
+
+
+_TINY32 = float(np.float32(1e-30))
+
+
+@lru_cache(maxsize=8)
+def _wq(tab: CellTables) -> np.ndarray:
+    """The rule's weight of each outcome cell, wb_r wr_q in float64, ``(Qb, Qr)``."""
+    return np.outer(tab.wb.astype(float), tab.wr.astype(float))
+
+
+@_jit.njit
+def _rb_marginals(  # noqa: PLR0912, PLR0915 (one compiled loop: a kernel calls no lazy kernel)
+    W, If, Jf, Zf, I, J, Z, RX, BX, Rf, Bf, lo, hi, L, zero, start, par, srows, stride
+):
+    """The level loop of :func:`rb_information` in float64 but for the logs of the marginals
+    (numpy takes those, vectorized): over the table rows ``I, J : (nodes, N)`` (``If, Jf :
+    (F, N)``: the fixed poses') and the drawn outcomes ``Z : (nodes, S)`` (``Zf : (F, S)``).
+    Level j's nodes are ``start[j]:start[j + 1]``, their parents ``par``, their weight rows
+    ``srows[j]`` (a child's row s reads its parent's row ``s * stride[j]``, or row 0 of a
+    parent with one row).
+
+    Returns, for every node, the outcome marginals p(r, q) of each weight row (eq. 15; flat,
+    node p's block ``(qw[p], Qb, srows)`` at ``off[p]``, rss nodes ``qa[p]:qa[p] + qw[p]``),
+    and per row the no-detection mass and E[H(Z | R)] (``side : (rows of every node, 2)`` from
+    ``roff[p]``).
+
+    These are :func:`_information`'s, :meth:`CellTables.rows`'s and ``lik``'s formulas
+    summed in another order: a marginal over the in-range particles only and, for each, over
+    the rss nodes where its row has mass (:func:`_bands`; the terms left out are 0), and the
+    conditioning weights carried as normalized products (eq. 19) rather than as logs.
+    """
+    N = W.size
+    Qr, Qb = RX.shape[1] - 3, BX.shape[1] - 3
+    F, P, Mlev = If.shape[0], I.shape[0], start.size - 1
+    # the blocks' sizes: each node's band (the rss nodes some particle in range has mass at)
+    qa = np.full(P, Qr, dtype=np.int64)
+    qe = np.zeros(P, dtype=np.int64)
+    nrow = np.empty(P, dtype=np.int64)
+    for lev in range(Mlev):
+        for p in range(start[lev], start[lev + 1]):
+            nrow[p] = srows[lev]
+            for n in range(N):
+                i = I[p, n]
+                if i != zero:
+                    qa[p] = min(qa[p], lo[i])
+                    qe[p] = max(qe[p], hi[i] + 1)
+    qw = np.maximum(qe - qa, 0)
+    off = np.zeros(P + 1, dtype=np.int64)
+    roff = np.zeros(P + 1, dtype=np.int64)
+    for p in range(P):
+        off[p + 1] = off[p] + Qb * qw[p] * nrow[p]
+        roff[p + 1] = roff[p] + nrow[p]
+    buf = np.zeros(off[P])
+    side = np.zeros((roff[P], 2))
+    # the root's weights: W times the fixed poses' likelihoods of each sample's outcomes
+    V = np.empty((1, srows[0], N))
+    for s in range(srows[0]):
+        for n in range(N):
+            V[0, s, n] = max(W[n], 1e-300)
+    for f in range(F):
+        for s in range(srows[0]):
+            o = Zf[f, s]
+            a, b = o // L, o % L
+            mx = 0.0
+            for n in range(N):
+                i, j = If[f, n], Jf[f, n]
+                if o < L * L:
+                    lk = np.float64(Rf[i * L + a]) * Bf[j * L + b]
+                else:
+                    lk = min(max(1.0 - np.float64(RX[i, 2]) * BX[j, 2], 0.0), 1.0)
+                V[0, s, n] *= lk
+                mx = max(mx, V[0, s, n])
+            if mx > 0:  # rescaled (a row's scale cancels): no underflow over many poses
+                for n in range(N):
+                    V[0, s, n] /= mx
+    nd = np.empty(N)
+    hc = np.empty(N)
+    t = np.empty(Qb * srows.max())
+    for lev in range(Mlev):
+        rows = srows[lev]
+        # the parents' normalized weights, particle-major; below 1e-12 set to 0
+        # (_normalize_rows)
+        npar = V.shape[0]
+        Wt = np.empty((npar, N, rows))
+        for k in range(npar):
+            for s in range(rows):
+                tot = 0.0
+                for n in range(N):
+                    tot += V[k, s, n]
+                for n in range(N):
+                    w = V[k, s, n] / tot
+                    Wt[k, n, s] = w if w >= 1e-12 else 0.0
+        last = lev == Mlev - 1
+        crows = 1 if last else srows[lev + 1]
+        Vc = np.empty((0 if last else start[lev + 1] - start[lev], crows, N))
+        for p in range(start[lev], start[lev + 1]):
+            k = p - start[lev]
+            pp = par[p] if lev > 0 else 0
+            QR = Qb * rows
+            sd = side[roff[p] : roff[p + 1]]
+            for n in range(N):
+                i, j = I[p, n], J[p, n]
+                w = Wt[pp, n]
+                if i == zero:  # out of range: no detection for certain (nd 1, Hc 0)
+                    nd[n], hc[n] = 1.0, 0.0
+                    for s in range(rows):
+                        sd[s, 0] += w[s]
+                    continue
+                r2, b2 = np.float64(RX[i, 2]), np.float64(BX[j, 2])
+                d = min(max(1.0 - r2 * b2, 0.0), 1.0)  # CellTables.rows: nd, Hc
+                h = np.float64(RX[i, 1]) * BX[j, 0] + np.float64(BX[j, 1]) * RX[i, 0]
+                h -= d * np.log(d) if d > 0 else 0.0
+                nd[n], hc[n] = d, h
+                for s in range(rows):
+                    sd[s, 0] += w[s] * d
+                    sd[s, 1] += w[s] * h
+                # p(q, r) += w Pb[r] Pr[q] over the particle's band: the block of node p is
+                # (qw, Qb, rows), so each q adds one contiguous run of Qb * rows
+                for r in range(Qb):
+                    pb = np.float64(BX[j, 3 + r])
+                    for s in range(rows):
+                        t[r * rows + s] = w[s] * pb
+                for q in range(lo[i], hi[i] + 1):
+                    pr = np.float64(RX[i, 3 + q])
+                    base = off[p] + (q - qa[p]) * QR
+                    for e in range(QR):
+                        buf[base + e] += t[e] * pr
+            if not last:  # the children's weights: the parent's times lik of each outcome
+                for s in range(crows):
+                    sp = 0 if rows == 1 else s * stride[lev]
+                    o = Z[p, s]
+                    a, b = o // L, o % L
+                    mx = 0.0
+                    for n in range(N):
+                        if o < L * L:
+                            lk = np.float64(Rf[I[p, n] * L + a]) * Bf[J[p, n] * L + b]
+                        else:
+                            lk = nd[n]
+                        v = V[pp, sp, n] * lk
+                        Vc[k, s, n] = v
+                        mx = max(mx, v)
+                    if mx > 0:
+                        for n in range(N):
+                            Vc[k, s, n] /= mx
+        V = Vc
+    return buf, off, qa, qw, side, roff
+
+
+@_jit.njit
+def _rb_total(buf, logbuf, off, qa, qw, side, roff, wq, start, inv):
+    """The candidates' information from :func:`_rb_marginals`'s marginals and their logs
+    (``logbuf``: log max(p, 1e-30 as float32), as :func:`_information` floors p): each
+    node's I = mean over its rows of H(Z) - E[H(Z | R)], summed along each candidate's path
+    (``inv[j]``: its node at level j). ``(C,)``."""
+    Qb, P = wq.shape[0], qa.size
+    info = np.empty(P)
+    for p in range(P):
+        rows = roff[p + 1] - roff[p]
+        H = np.zeros(rows)
+        Mb = buf[off[p] : off[p + 1]].reshape((qw[p], Qb, rows))
+        Lb = logbuf[off[p] : off[p + 1]].reshape((qw[p], Qb, rows))
+        for q in range(qw[p]):
+            for r in range(Qb):
+                w = wq[r, qa[p] + q]
+                for s in range(rows):
+                    H[s] += w * (Mb[q, r, s] * Lb[q, r, s])
+        acc = 0.0
+        for s in range(rows):
+            pnd = min(max(side[roff[p] + s, 0], 0.0), 1.0)
+            acc += -(H[s] + (pnd * np.log(pnd) if pnd > 0 else 0.0)) - side[roff[p] + s, 1]
+        info[p] = acc / rows
+    total = np.zeros(inv.shape[1])
+    for lev in range(start.size - 1):
+        for c in range(inv.shape[1]):
+            total[c] += info[start[lev] + inv[lev, c]]
     return np.maximum(total, 0.0)
 
 

@@ -1,0 +1,170 @@
+"""The compiled information kernel (``lmswarm._jit``) against the formulas it evaluates.
+
+The compiled path of :func:`~lmswarm.planning.information.rb_information` sums eqs. 12-15 in
+another order than the numpy path and in float64 where the numpy path takes its products in
+float32. So it is held to the two bounds ``docs/performance.md`` states:
+
+* within 1e-12 of a float64 evaluation of the numpy path's formulas (the same tables, the
+  same conditioning outcomes, every product and log in float64), relative to max(|I|, 1 nat):
+  the information is a difference of entropies of a few nats, so below 1 nat its rounding is
+  absolute (measured: 1.5e-14 nat at most, 7e-14 relative above 0.1 nat);
+* within 2e-5 nat of the float32 numpy path (measured: 6.8e-6), and 1e-4 relative above 0.1
+  nat (measured: 4.7e-5): the numpy path's own float32 rounding.
+
+Both paths draw the same conditioning outcomes from the same uniforms and leave the
+generator in the same state, so a run's later draws do not depend on the path.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+
+from lmswarm import _jit
+from lmswarm.config import Scenario
+from lmswarm.estimation.filter import ParticleFilter
+from lmswarm.model.dynamics import all_sequences, rollout
+from lmswarm.model.seeker import CellTables, SeekerModel
+from lmswarm.planning import information
+from lmswarm.planning.horizon import with_tail
+from lmswarm.planning.information import rb_information
+
+needs_numba = pytest.mark.skipif(
+    not _jit.available(), reason='numba is not installed (pip install "lmswarm[fast]")'
+)
+
+
+def _scenario(bits: int) -> Scenario:
+    return Scenario().replace(filter={"particles": 200}, quantizer={"bits": bits})
+
+
+def _belief(sc: Scenario, model: SeekerModel, seed: int, steps: int = 5):
+    """A partly informed belief and the agent's state, from a few seeded measurements."""
+    rng = np.random.default_rng(seed)
+    pf = ParticleFilter(model, sc.filter, sc.prior, sc.dynamics.area, rng)
+    r = np.array([300.0, 300.0, 22.3])
+    s = np.array([rng.uniform(-200, 600), rng.uniform(-200, 600), rng.uniform(-3, 3), 200.0])
+    for _ in range(steps):
+        s = rollout(s, np.array([[rng.integers(3)]]), sc.dynamics)[0, 0]
+        pf.update(s[None, :3], [model.quantize(model.sample(rng, s[:3], r), s[2])])
+    return pf.X, pf.W, s
+
+
+class _Float64Tables(CellTables):
+    """The planner's tables with every value widened to float64 (the same values), so the
+    numpy path computes its products and logs in float64; the conditioning outcomes are
+    still drawn with the float32 no-detection probabilities, as both paths draw them."""
+
+    _nd32: object
+
+    def sample(self, loc, anc, U, nd=None):
+        return CellTables.sample(self, loc, anc, U, self._nd32(loc))  # type: ignore[operator]
+
+
+def _float64_model(sc: Scenario) -> SeekerModel:
+    model = SeekerModel(sc.seeker, sc.quantizer, sc.prior)
+    tab = model.tables()
+    ref = copy.copy(tab)
+    ref.__class__ = _Float64Tables
+    ref._nd32 = tab.no_detection  # type: ignore[attr-defined]
+    for name in ("R", "B", "RX", "BX", "wr", "wb", "_Rd", "_Bd"):
+        setattr(ref, name, getattr(tab, name).astype(float))
+    ref._Rf, ref._Bf = ref.R.ravel(), ref.B.ravel()
+    model._tables = {"bounded": ref}
+    return model
+
+
+def _normalize_rows64(lw: np.ndarray) -> np.ndarray:
+    """information._normalize_rows without its cast to float32."""
+    w = np.exp(lw - lw.max(axis=-1, keepdims=True))
+    w /= w.sum(axis=-1, keepdims=True)
+    w[w < 1e-12] = 0.0
+    return w
+
+
+def _case(bits: int, seed: int, n_fixed: int, tail: int):
+    sc = _scenario(bits)
+    model = SeekerModel(sc.seeker, sc.quantizer, sc.prior)
+    X, W, s = _belief(sc, model, seed)
+    A = all_sequences(3)
+    keys, states = with_tail(A, rollout(s, A, sc.dynamics), tail, sc.dynamics)
+    rng = np.random.default_rng(seed)
+    # earlier agents' poses near this one's (within the seeker's reach of the belief)
+    fixed = np.column_stack(
+        [s[:2] + rng.uniform(-150, 150, (n_fixed, 2)), rng.uniform(-3, 3, n_fixed)]
+    )
+    return sc, model, (X, W, fixed, keys, states[..., :3], 16)
+
+
+def _run(model, args, mode, monkeypatch, tail, seed=7):
+    monkeypatch.setattr(_jit, "MODE", mode)
+    rng = np.random.default_rng(seed)
+    out = rb_information(model, *args, rng, tail=tail)
+    return out, rng.bit_generator.state
+
+
+CASES = [(4, 0, 0, 0), (4, 1, 3, 0), (4, 2, 9, 2), (4, 3, 3, 1), (6, 4, 3, 0), (8, 5, 6, 0)]
+
+
+@needs_numba
+@pytest.mark.parametrize("bits, seed, n_fixed, tail", CASES)
+def test_compiled_information_is_the_float64_formulas(bits, seed, n_fixed, tail, monkeypatch):
+    sc, model, args = _case(bits, seed, n_fixed, tail)
+    compiled, state = _run(model, args, "numba", monkeypatch, tail)
+    monkeypatch.setattr(information, "_normalize_rows", _normalize_rows64)
+    ref, ref_state = _run(_float64_model(sc), args, "numpy", monkeypatch, tail)
+    assert state == ref_state  # the same draws, the generator left where the numpy path leaves it
+    assert ref.max() > 0.05  # an informative case
+    err = np.abs(compiled - ref) / np.maximum(np.abs(ref), 1.0)
+    assert err.max() <= 1e-12, err.max()
+
+
+@needs_numba
+@pytest.mark.parametrize("bits, seed, n_fixed, tail", CASES)
+def test_compiled_information_is_the_float32_path_to_its_precision(
+    bits, seed, n_fixed, tail, monkeypatch
+):
+    _, model, args = _case(bits, seed, n_fixed, tail)
+    compiled, state = _run(model, args, "numba", monkeypatch, tail)
+    numpy_path, numpy_state = _run(model, args, "numpy", monkeypatch, tail)
+    assert state == numpy_state
+    d = np.abs(compiled - numpy_path)
+    assert d.max() <= 2e-5, d.max()
+    big = numpy_path > 0.1
+    assert np.all(d[big] <= 1e-4 * numpy_path[big])
+
+
+@needs_numba
+def test_compiled_information_ranks_the_plans_as_the_numpy_path(monkeypatch):
+    """The plan chosen (the argmax) is the same wherever the best two are not within the
+    float32 path's precision of each other."""
+    for bits, seed, n_fixed, tail in CASES:
+        _, model, args = _case(bits, seed, n_fixed, tail)
+        a, _ = _run(model, args, "numba", monkeypatch, tail)
+        b, _ = _run(model, args, "numpy", monkeypatch, tail)
+        top = np.sort(b)[-2:]
+        if top[1] - top[0] > 4e-5:
+            assert np.argmax(a) == np.argmax(b)
+
+
+def test_numpy_kernels_mode_takes_the_numpy_path(monkeypatch):
+    """LMSWARM_KERNELS=numpy never calls the compiled kernels (and needs no numba)."""
+    monkeypatch.setattr(_jit, "MODE", "numpy")
+
+    def fail(*a):
+        raise AssertionError("compiled kernel called")
+
+    monkeypatch.setattr(information, "_rb_marginals", fail)
+    _, model, args = _case(4, 0, 3, 0)
+    assert rb_information(model, *args, np.random.default_rng(0)).max() > 0
+
+
+def test_a_bad_kernels_value_is_one_line_and_exit_2(monkeypatch, capsys):
+    from lmswarm.cli.app import main
+
+    monkeypatch.setattr(_jit, "MODE", "fast")
+    assert main(["simulate", "--steps", "1", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["lmswarm: error: LMSWARM_KERNELS='fast': expected one of auto, numba, numpy"]
