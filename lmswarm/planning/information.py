@@ -366,8 +366,9 @@ def _rb_marginals(  # noqa: PLR0912, PLR0915 (one compiled loop: a kernel calls 
                 V[0, s, n] *= lk
                 mx = max(mx, V[0, s, n])
             if mx > 0:  # rescaled (a row's scale cancels): no underflow over many poses
+                rm = 1.0 / mx
                 for n in range(N):
-                    V[0, s, n] /= mx
+                    V[0, s, n] *= rm
     nd = np.empty(N)
     hc = np.empty(N)
     t = np.empty(Qb * srows.max())
@@ -382,9 +383,12 @@ def _rb_marginals(  # noqa: PLR0912, PLR0915 (one compiled loop: a kernel calls 
                 tot = 0.0
                 for n in range(N):
                     tot += V[k, s, n]
+                # (by the reciprocal: numba's division tests for 0 at every element; a row of
+                # zeros gives NaN, as the numpy path's log-weights of -inf do)
+                rt = 1.0 / tot if tot > 0 else np.nan
                 for n in range(N):
-                    w = V[k, s, n] / tot
-                    Wt[k, n, s] = w if w >= 1e-12 else 0.0
+                    w = V[k, s, n] * rt
+                    Wt[k, n, s] = 0.0 if w < 1e-12 else w
         last = lev == Mlev - 1
         crows = 1 if last else srows[lev + 1]
         Vc = np.empty((0 if last else start[lev + 1] - start[lev], crows, N))
@@ -413,13 +417,15 @@ def _rb_marginals(  # noqa: PLR0912, PLR0915 (one compiled loop: a kernel calls 
                 # (qw, Qb, rows), so each q adds one contiguous run of Qb * rows
                 for r in range(Qb):
                     pb = np.float64(BX[j, 3 + r])
+                    tr = t[r * rows : (r + 1) * rows]
                     for s in range(rows):
-                        t[r * rows + s] = w[s] * pb
+                        tr[s] = w[s] * pb
                 for q in range(lo[i], hi[i] + 1):
                     pr = np.float64(RX[i, 3 + q])
                     base = off[p] + (q - qa[p]) * QR
-                    for e in range(QR):
-                        buf[base + e] += t[e] * pr
+                    seg = buf[base : base + QR]  # (indexing a view: no wraparound test, so
+                    for e in range(QR):  # the loop vectorizes; 5x faster)
+                        seg[e] += t[e] * pr
             if not last:  # the children's weights: the parent's times lik of each outcome
                 for s in range(crows):
                     sp = 0 if rows == 1 else s * stride[lev]
@@ -435,8 +441,9 @@ def _rb_marginals(  # noqa: PLR0912, PLR0915 (one compiled loop: a kernel calls 
                         Vc[k, s, n] = v
                         mx = max(mx, v)
                     if mx > 0:
+                        rm = 1.0 / mx
                         for n in range(N):
-                            Vc[k, s, n] /= mx
+                            Vc[k, s, n] *= rm
         V = Vc
     return buf, off, qa, qw, side, roff
 
