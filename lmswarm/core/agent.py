@@ -50,7 +50,7 @@ from lmswarm.estimation.metrics import HEALTH
 from lmswarm.model import streams
 from lmswarm.model.dynamics import rollout, step
 from lmswarm.model.seeker import Measurement, SeekerModel
-from lmswarm.planning import coordination, methods
+from lmswarm.planning import coordination, information, methods
 from lmswarm.planning.methods import Belief
 from lmswarm.wire.codec import Codec, PacketError
 from lmswarm.wire.packets import Psi
@@ -101,6 +101,7 @@ class AgentCore:
         self.sc = scenario
         self.order = [int(i) for i in order]
         self.model = SeekerModel(scenario.seeker, scenario.quantizer, scenario.prior)
+        information.warm_kernels(self.model)  # the first decision costs what the others do
         self.seed, self.run = int(seed), int(run)
         self.method = methods.get(scenario.planner.method)
         if belief is None:

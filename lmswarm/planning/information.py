@@ -196,6 +196,24 @@ def rb_information(
     return np.maximum(total, 0.0)
 
 
+_warm: list[bool] = []
+
+
+def warm_kernels(model: SeekerModel) -> None:
+    """Compile the compiled kernels now (or load them from numba's disk cache), when they
+    are enabled, with one small call: a swarm agent plans on a deadline, so its first decision
+    should cost what the others do (the model builds the planner's tables for the same
+    reason). Once per process; draws from a generator of its own."""
+    if _warm or not _jit.enabled():
+        return
+    X = np.array([[0.0, 0.0, 22.0], [50.0, 0.0, 22.0]])
+    keys = np.array([[0, 0], [0, 1]])
+    poses = np.array([[[10.0, 0.0, 0.0], [20.0, 0.0, 0.0]], [[10.0, 0.0, 0.0], [20.0, 0.0, 0.1]]])
+    fixed = np.array([[5.0, 0.0, 0.0]])
+    rb_information(model, X, np.full(2, 0.5), fixed, keys, poses, 2, np.random.default_rng(0))
+    _warm.append(True)
+
+
 # -- the compiled path (lmswarm._jit: numba installed and LMSWARM_KERNELS != numpy) ---------
 @lru_cache(maxsize=8)
 def _bands(tab: CellTables) -> tuple[np.ndarray, np.ndarray]:
