@@ -43,6 +43,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from lmswarm import _jit
 from lmswarm.config import FilterConfig, PriorConfig
 from lmswarm.estimation.metrics import gaussian_entropy
 from lmswarm.estimation.resampling import ess_of, get_resampler, normalize, systematic
@@ -495,6 +496,11 @@ class ParticleFilter:
         ``t : (n,)``: each term is <= 0, so a row is dropped (its sum left partial,
         an upper bound of the full one) once its partial sum falls below its ``t``."""
         P, O, floor = self._poses, self._outcomes, self.cfg.lik_floor
+        if _jit.enabled():  # the same sums and stops, in one compiled loop
+            from lmswarm.model.fusion_kernel import pair_loglik
+
+            chunks = list(_newest_first(O.size, *_MH_CHUNKS))
+            return pair_loglik(self.model, X, P, O, floor, chunks, t)
         ll, alive = np.zeros(len(X)), np.ones(len(X), dtype=bool)
         for ch in _newest_first(O.size, *_MH_CHUNKS):
             if not alive.any():

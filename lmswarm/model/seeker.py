@@ -30,6 +30,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy.special import ndtr, ndtri, stdtr, xlogy
 
+from lmswarm import _jit
 from lmswarm.config import PriorConfig, QuantizerConfig, SeekerConfig
 from lmswarm.model.angles import wrap
 from lmswarm.model.quantizer import Quantizer, cell_rule
@@ -237,7 +238,12 @@ class SeekerModel:
         """P(o_m | r_n, pose_m) for ``X : (N, 3)``, ``poses : (M, 3)``, ``outcomes : (M,)``.
 
         Returns ``(N, M)``. Computes only the cells observed, so the cost is O(N M).
+        Compiled (:mod:`~lmswarm.model.fusion_kernel`) where ``_jit.enabled()``.
         """
+        if _jit.enabled():
+            from lmswarm.model.fusion_kernel import pair_prob
+
+            return pair_prob(self, X, poses, outcomes)
         poses = np.atleast_2d(poses)
         o = np.asarray(outcomes, dtype=np.int64).reshape(-1)
         if self.silent and o.size * len(X) >= _SPARSE_MIN:
@@ -284,9 +290,14 @@ class SeekerModel:
     def loglik(
         self, X: np.ndarray, poses: np.ndarray, outcomes: np.ndarray, floor: float = 0.0
     ) -> np.ndarray:
-        """sum_m log max(P(o_m | r_n), floor) over measurements, ``(N,)`` (eqs. 19, 21)."""
+        """sum_m log max(P(o_m | r_n), floor) over measurements, ``(N,)`` (eqs. 19, 21);
+        compiled (:mod:`~lmswarm.model.fusion_kernel`) where ``_jit.enabled()``."""
         if len(outcomes) == 0:
             return np.zeros(len(X))
+        if _jit.enabled():
+            from lmswarm.model.fusion_kernel import pair_loglik
+
+            return pair_loglik(self, X, poses, outcomes, floor)[0]
         p = self.prob(X, poses, outcomes)
         with np.errstate(divide="ignore"):
             return np.log(np.maximum(p, floor)).sum(axis=1)

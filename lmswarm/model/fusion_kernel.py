@@ -1,0 +1,235 @@
+"""The filter's likelihood as one compiled loop (eqs. 4-8, 19-21): the fusion's kernel.
+
+:meth:`SeekerModel.prob <lmswarm.model.seeker.SeekerModel.prob>` and ``loglik`` form the
+likelihood of M measurements at N particles as some 40 numpy calls on ``(M, N)`` arrays;
+the filter calls them about 1,400 times a replicate (each MH sweep scores its proposals
+against the whole history), so most of a fusion is numpy's per-call cost and the
+temporaries' memory traffic. :func:`pair_loglik` is the same arithmetic per pair, in the
+same order, in one loop over particles and measurements (compiled by numba, ``_jit``):
+
+* a pair out of range (``beyond_range = "silent"``) is decided by its squared distance
+  alone (no hypot, no logarithm): a detection there has probability 0, so log max(0, floor),
+  a no detection probability 1, log 1 = 0, which adds nothing;
+* each particle's sum is formed measurement by measurement in the order numpy's reduction
+  over the measurement axis takes them (``loglik`` reduces an F-ordered ``(N, M)`` array:
+  left to right), chunk by chunk (``bounds``), and a particle stops once its sum is below
+  its bar ``t`` (the MH moves' bound, :meth:`ParticleFilter._history_loglik`), as the numpy
+  path stops it at the end of the chunk.
+
+The floating-point operations are numpy's, operation for operation; only the elementary
+functions differ in their last bit (numpy's SIMD log, log1p and arctan2 against the C
+library's, scipy's ndtr against ``erfc``), so the log-likelihoods agree within 1e-12
+relative (``tests/test_fusion_kernel.py``), not bit for bit. ``LMSWARM_KERNELS=numpy``
+runs today's numpy path.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from lmswarm import _jit
+
+__all__ = ["pair_loglik", "pair_prob"]
+
+_SQRT1_2 = math.sqrt(0.5)
+_THREE_PI = 3 * np.pi
+_TWO_PI = 2 * np.pi
+_LN10 = math.log(10.0)
+
+
+@_jit.njit
+def _kernel(  # noqa: PLR0912, PLR0915 (one loop, numba compiles it whole)
+    X: np.ndarray,
+    poses: np.ndarray,
+    cells: np.ndarray,
+    det: np.ndarray,
+    chunks: np.ndarray,
+    t: np.ndarray,
+    par: np.ndarray,
+    Gx: np.ndarray,
+    dGx: np.ndarray,
+    p_out: np.ndarray,
+    ll: np.ndarray,
+    alive: np.ndarray,
+) -> None:
+    """The pairs of ``X : (N, 3)`` and ``poses : (M, 3)`` with outcome cells ``cells : (4,
+    M)`` (rss lo, hi, bearing lo, hi) and detection flags ``det : (M,)``.
+
+    ``par`` = (range_max, mu, sigma_rss, silent, floor, log floor, 1 / h of the G table).
+    With ``p_out : (N, M)`` (not empty) writes P(o_m | r_n) there; otherwise adds to
+    ``ll : (N,)`` the sum of log max(P, floor) over each chunk of measurements
+    ``chunks[c, 0]:chunks[c, 1]`` in turn, and clears ``alive[n]`` (stopping row n) when a
+    chunk leaves ``ll[n] < t[n]``.
+    """
+    R, mu, s, silent, floor, log_floor, inv_h = (
+        par[0],
+        par[1],
+        par[2],
+        par[3] != 0.0,
+        par[4],
+        par[5],
+        par[6],
+    )
+    R2 = (R * R) * (1.0 + 1e-9)
+    top = Gx.size - 2
+    write = p_out.shape[0] > 0
+    N, n_chunks = X.shape[0], chunks.shape[0]
+    for n in range(N):
+        if not alive[n]:
+            continue
+        x, y, al = X[n, 0], X[n, 1], X[n, 2]
+        for c in range(n_chunks):
+            acc = 0.0
+            for m in range(chunks[c, 0], chunks[c, 1]):
+                dx = x - poses[m, 0]
+                dy = y - poses[m, 1]
+                if silent and dx * dx + dy * dy >= R2:
+                    if write:
+                        p_out[n, m] = 0.0 if det[m] else 1.0
+                    elif det[m]:
+                        acc += log_floor
+                        if not ll[n] + acc >= t[n]:
+                            break
+                    continue
+                dist = math.hypot(dx, dy)
+                if silent and not dist < R:
+                    if write:
+                        p_out[n, m] = 0.0 if det[m] else 1.0
+                    elif det[m]:
+                        acc += log_floor
+                        if not ll[n] + acc >= t[n]:
+                            break
+                    continue
+                g = max(R - dist, 0.0)  # eq. 5
+                mr = mu * math.log1p(g / al) / _LN10  # eq. 4
+                delta = math.atan2(dy, dx) - poses[m, 2]  # eq. 6, wrapped to (-pi, pi]
+                if delta > np.pi:
+                    delta -= _TWO_PI
+                if delta <= -np.pi:
+                    delta += _TWO_PI
+                # cell mass: ndtr((m - lo) / s) - ndtr((m - hi) / s) (eq. 21)
+                # ndtr branch for branch as scipy forms it (0.5 + 0.5 erf(x) near 0, 1 - 0.5
+                # erfc(|x|) above, x = a / sqrt 2) with the C library's erf and erfc: near 1
+                # its rounding is then scipy's almost always, so a difference of two values
+                # near 1 (a cell far below m) is today's
+                pr = 0.0
+                for k in range(2):
+                    if k == 1 and not cells[1, m] < np.inf:
+                        break  # ndtr(-inf) = 0: the open top of NO_DET's cell
+                    xe = ((mr - cells[k, m]) / s) * _SQRT1_2
+                    if abs(xe) < 1.0:
+                        q = 0.5 + 0.5 * math.erf(xe)
+                    else:
+                        q = 0.5 * math.erfc(abs(xe))
+                        if xe > 0:
+                            q = 1.0 - q
+                    pr = q if k == 0 else pr - q
+                # bearing mass: G(bhi - delta) - G(blo - delta), G the wrapped noise's CDF
+                gv = 0.0
+                for k in range(2):
+                    xg = cells[3 - k, m] - delta
+                    sh = 0.0
+                    if xg >= _THREE_PI or xg <= -_THREE_PI:
+                        sh = math.floor((xg + np.pi) / _TWO_PI)
+                        xg = xg - _TWO_PI * sh
+                    u = (xg + _THREE_PI) * inv_h
+                    i = min(max(int(u), 0), top)
+                    v = sh + (Gx[i] + (u - i) * dGx[i])
+                    gv = v if k == 0 else gv - v
+                pdet = pr * gv
+                p = pdet if det[m] else 1.0 - pdet
+                p = min(max(p, 0.0), 1.0)
+                if write:
+                    p_out[n, m] = p
+                    continue
+                acc += math.log(max(p, floor))
+                # terms are <= 0, so the sum at the chunk's end is at most ll + acc: a row
+                # below its bar now is below it there (rounding is monotone) and stops here
+                if not ll[n] + acc >= t[n]:
+                    break
+            if write:
+                continue
+            ll[n] += acc
+            if not ll[n] >= t[n]:
+                alive[n] = False
+                break
+
+
+def _constants(model, floor: float) -> np.ndarray:
+    """``par`` of :func:`_kernel` for ``model`` and ``floor`` (cached on the model)."""
+    cache = model.__dict__.setdefault("_fusion_par", {})
+    par = cache.get(floor)
+    if par is None:
+        c = model.cfg
+        with np.errstate(divide="ignore"):
+            log_floor = float(np.log(np.float64(floor)))
+        par = np.array(
+            [c.range_max, c.mu, c.sigma_rss, float(model.silent), floor, log_floor, model._inv_h]
+        )
+        cache[floor] = par
+    return par
+
+
+def _cells(model, outcomes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The cells ``(4, M)`` of ``outcomes : (M,)`` (:attr:`SeekerModel._cells`) and their
+    detection flags ``(M,)``."""
+    table = model.__dict__.get("_fusion_cells")
+    if table is None:
+        table = model._fusion_cells = np.stack(model._cells)
+    o = np.asarray(outcomes, dtype=np.int64).reshape(-1)
+    return table.take(o, axis=1), o != model.NO_DET
+
+
+def _poses(poses: np.ndarray) -> np.ndarray:
+    P = np.asarray(poses, dtype=float).reshape(-1, 3)
+    return P if P.flags.c_contiguous else np.ascontiguousarray(P)
+
+
+def pair_prob(model, X: np.ndarray, poses: np.ndarray, outcomes: np.ndarray) -> np.ndarray:
+    """P(o_m | r_n, pose_m), ``(N, M)``: :meth:`SeekerModel.prob` in one compiled loop."""
+    X = np.ascontiguousarray(X, dtype=float)
+    P = _poses(poses)
+    cells, det = _cells(model, outcomes)
+    N, M = len(X), P.shape[0]
+    out = np.empty((N, M))
+    one = np.zeros(N)
+    alive = np.ones(N, dtype=np.bool_)
+    chunks = np.array([[0, M]])
+    par = _constants(model, 0.0)
+    _kernel(X, P, cells, det, chunks, one, par, model._Gx, model._dGx, out, one, alive)
+    return out
+
+
+def pair_loglik(
+    model,
+    X: np.ndarray,
+    poses: np.ndarray,
+    outcomes: np.ndarray,
+    floor: float,
+    chunks: list[slice] | None = None,
+    t: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """sum_m log max(P(o_m | r_n), floor) for ``X : (N, 3)``, chunk by chunk, and which rows
+    kept it at or above ``t : (N,)`` after every chunk (a row dropped keeps a partial sum).
+
+    ``chunks`` are slices (step 1) of the measurements, summed in the order given (e.g.
+    newest first, :func:`~lmswarm.estimation.filter._newest_first`; default: one chunk, all
+    of them), ``t`` defaults to -inf (no bar). Returns ``ll : (N,)`` and ``alive : (N,)``.
+    """
+    X = np.ascontiguousarray(X, dtype=float)
+    P = _poses(poses)
+    cells, det = _cells(model, outcomes)
+    M = P.shape[0]
+    if chunks is None:
+        ch = np.array([[0, M]])
+    else:
+        ch = np.array([ch.indices(M)[:2] for ch in chunks], dtype=np.int64).reshape(-1, 2)
+    N = len(X)
+    tt = np.full(N, -np.inf) if t is None else np.ascontiguousarray(t, dtype=float)
+    ll = np.zeros(N)
+    alive = np.ones(N, dtype=np.bool_)
+    par = _constants(model, floor)
+    _kernel(X, P, cells, det, ch, tt, par, model._Gx, model._dGx, np.empty((0, 0)), ll, alive)
+    return ll, alive

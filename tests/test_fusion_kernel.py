@@ -1,0 +1,107 @@
+"""The fusion's compiled likelihood (lmswarm.model.fusion_kernel) against the numpy path.
+
+The kernel does numpy's floating-point operations in numpy's order; only the elementary
+functions (log, log1p, arctan2, hypot, erf) come from another library, so the probabilities
+agree to a few ulps, the log-likelihoods within 1e-12 relative (but where a probability is
+1 - pdet with pdet within ulps of 1, FOV 180: within today's own rounding error there), and
+the MH moves' bounded sums keep and drop the same rows.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from lmswarm import _jit
+from lmswarm.config import Scenario
+from lmswarm.estimation.filter import ParticleFilter
+from lmswarm.model.seeker import SeekerModel
+
+pytest.importorskip("numba")
+
+
+def _model(bits=4, fov_deg=60.0, beyond_range="silent"):
+    sc = Scenario().replace(
+        seeker={"fov_deg": fov_deg, "beyond_range": beyond_range}, quantizer={"bits": bits}
+    )
+    return SeekerModel(sc.seeker, sc.quantizer, sc.prior), sc
+
+
+def _cloud(rng, N, centre):
+    """Half within range_max of ``centre``, half over the area; log-uniform alpha."""
+    n = N // 2
+    rad, ang = rng.uniform(0, 650, n), rng.uniform(-np.pi, np.pi, n)
+    near = np.column_stack([centre[0] + rad * np.cos(ang), centre[1] + rad * np.sin(ang)])
+    far = rng.uniform(-1000, 1000, (N - n, 2))
+    alpha = np.exp(rng.uniform(math.log(5.0), math.log(100.0), N))
+    return np.column_stack([np.vstack([near, far]), alpha])
+
+
+def _measured(model, rng, M, r):
+    """``M`` poses around the emitter ``r`` and outcomes drawn there (eqs. 4-8, 20)."""
+    poses = np.column_stack(
+        [
+            r[0] + rng.uniform(-700, 700, M),
+            r[1] + rng.uniform(-700, 700, M),
+            rng.uniform(-np.pi, np.pi, M),
+        ]
+    )
+    o = [model.quantize(model.sample(rng, p, r), float(p[2])) for p in poses]
+    return poses, np.array(o, dtype=np.int64)
+
+
+def _both(monkeypatch, f):
+    """``f()`` on the numpy path, then compiled."""
+    monkeypatch.setattr(_jit, "MODE", "numpy")
+    a = f()
+    monkeypatch.setattr(_jit, "MODE", "numba")
+    return a, f()
+
+
+@pytest.mark.parametrize("beyond_range", ["silent", "noise"])
+@pytest.mark.parametrize("fov_deg", [60.0, 180.0])
+@pytest.mark.parametrize("bits", [1, 4, 8])
+def test_prob_and_loglik_agree_with_the_numpy_path(monkeypatch, bits, fov_deg, beyond_range):
+    model, sc = _model(bits, fov_deg, beyond_range)
+    rng = np.random.default_rng(bits + int(fov_deg))
+    r = np.array([50.0, -80.0, 20.0])
+    for N, M in ((200, 4), (200, 64), (37, 300)):  # numpy's dense and in-range-only paths
+        X = _cloud(rng, N, r)
+        poses, o = _measured(model, rng, M, r)
+        o[: M // 4] = rng.integers(0, model.n_outcomes, M // 4)  # some unlikely detections
+        p0, p1 = _both(monkeypatch, lambda: model.prob(X, poses, o))  # noqa: B023
+        assert p1.shape == (N, M)
+        np.testing.assert_allclose(p1, p0, rtol=0, atol=1e-13)
+        floor = sc.filter.lik_floor
+        l0, l1 = _both(monkeypatch, lambda: model.loglik(X, poses, o, floor))  # noqa: B023
+        if fov_deg < 180.0:
+            np.testing.assert_allclose(l1, l0, rtol=1e-12)
+        # with the whole circle in view a no detection where detection is all but certain
+        # has p = 1 - pdet, pdet within ulps of 1: today's value is only good to 1e-16 / p
+        # relative there, and the two agree within that rounding error
+        q = np.maximum(p0, floor)
+        bound = 1e-12 * np.abs(l0) + np.where(q < 1e-3, 4e-16 / q, 0.0).sum(axis=1)
+        assert np.all(np.abs(l1 - l0) <= bound)
+
+
+def test_history_loglik_keeps_and_drops_the_rows_the_numpy_path_does(monkeypatch):
+    """The MH moves' bounded sums (newest chunks first, a row stopped below its bar): the
+    same rows kept, their sums within 1e-12 relative; a dropped row's partial sum is an upper
+    bound of its full one."""
+    model, sc = _model()
+    rng = np.random.default_rng(7)
+    r = np.array([-120.0, 60.0, 30.0])
+    pf = ParticleFilter(model, sc.filter, sc.prior, sc.dynamics.area, np.random.default_rng(1))
+    pf._poses, pf._outcomes = _measured(model, rng, 400, r)
+    X = _cloud(rng, 600, r)
+    l0, l1 = _both(monkeypatch, lambda: model.loglik(X, pf._poses, pf._outcomes, 1e-12))
+    np.testing.assert_allclose(l1, l0, rtol=1e-12)
+    t = l0 + rng.normal(0.0, 5.0, len(X))
+    (ll0, ok0), (ll1, ok1) = _both(monkeypatch, lambda: pf._history_loglik(X, t))
+    assert 0 < ok0.sum() < len(X)
+    np.testing.assert_array_equal(ok1, ok0)
+    np.testing.assert_array_equal(ok1, l0 >= t)
+    np.testing.assert_allclose(ll1[ok1], ll0[ok0], rtol=1e-12)
+    assert np.all(ll1[~ok1] >= l1[~ok1] - 1e-9)
