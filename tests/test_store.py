@@ -30,7 +30,7 @@ SMALL = Scenario().replace(
     planner={"plan_particles": 30},
     scenario={"n_steps": 5, "agents": 2},
 )
-TIMING = ("wall_s", "decision_ms")  # the values that depend on the machine
+TIMING = ("wall_s", "decision_ms", "cpu_s")  # the values that depend on the machine
 
 
 def rows(out: Path) -> list[dict]:

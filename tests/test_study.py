@@ -56,6 +56,7 @@ def full_rows(out: Path) -> list[dict]:
     for r in rows:
         r.pop("wall_s")  # the values that depend on the machine: wall times
         r.pop("decision_ms")
+        r.pop("cpu_s")
     return rows
 
 

@@ -57,6 +57,7 @@ _RUNS = (
     ("decision_ms", "REAL"),  # median planning wall time of the run, ms
     ("counters_json", "TEXT"),  # every counter of the run (RunResult.counters)
     ("result", "TEXT"),  # the run's arrays (RunResult.save), relative to the store; or NULL
+    ("cpu_s", "REAL"),  # the replicate's CPU time in its worker process, s (NULL: not measured)
 )
 COLUMNS = tuple(name for name, _ in _RUNS)
 _NO_ARGS: tuple[Any, ...] = ()  # the parameters of a query without any

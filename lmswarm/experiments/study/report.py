@@ -131,6 +131,17 @@ def _portable(command: str) -> str:
     return " ".join(portable(w) for w in command.split(" "))
 
 
+def _cpu_rate(res: Results) -> str:
+    """The replicates' CPU time and the rate it allows: replicates per CPU-minute."""
+    if not res.n_cpu or not res.cpu_s > 0:
+        return "CPU time not recorded (a store written before it was)"
+    part = "" if res.n_cpu == sum(c.n for c in res.cells) else f" ({res.n_cpu} replicates timed)"
+    return (
+        f"CPU time {res.cpu_s / 60:.1f} CPU-minutes{part}: "
+        f"{res.n_cpu / (res.cpu_s / 60):.1f} replicates per CPU-minute"
+    )
+
+
 def _provenance(res: Results, made_by: dict[str, Any]) -> list[str]:
     meta = res.meta
     seed = meta.get("seed", "?")
@@ -154,7 +165,7 @@ def _provenance(res: Results, made_by: dict[str, Any]) -> list[str]:
         "so cells are compared replicate by replicate",
         f"- {len(res.cells)} cells x {reps} replicates of {res.n_steps} steps; simulation time "
         f"{res.wall_s / 60:.1f} min (the sum of the replicates' wall times, more than their "
-        "CPU time on a loaded machine)",
+        f"CPU time on a loaded machine); {_cpu_rate(res)}",
         f"- localized: the swarm RMSE stays within {res.radius:g} units of the truth from that "
         "step to the end (never: not by the last step; counted as K+1 in differences)",
         "- references: "

@@ -109,6 +109,8 @@ class Results:
     radius: float
     n_steps: int
     wall_s: float
+    cpu_s: float = float("nan")  # the replicates' CPU time, s (NaN: a store without it)
+    n_cpu: int = 0  # the replicates whose CPU time is stored
 
     @property
     def grid(self) -> list[CellData]:
@@ -157,6 +159,7 @@ def load(out: str | Path) -> Results:
     radius = float(meta.get("radius", RADIUS))
     R = max((r["replicate"] for r in rows), default=-1) + 1
     K = max((len(decode_curves(r["curves"])["rmse"]) for r in rows), default=1) - 1
+    timed = [r for r in rows if r.get("cpu_s") is not None]
     cells = []
     for cid, factors in cell_factors.items():
         values = {m: np.full(R, np.nan) for m in METRICS}
@@ -177,6 +180,8 @@ def load(out: str | Path) -> Results:
         radius=radius,
         n_steps=K,
         wall_s=float(sum(r["wall_s"] or 0.0 for r in rows)),
+        cpu_s=float(sum(r["cpu_s"] for r in timed)) if timed else float("nan"),
+        n_cpu=len(timed),
     )
 
 

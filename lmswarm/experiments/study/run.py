@@ -28,15 +28,18 @@ def run_replicate(
     """Simulate one replicate of ``cell`` and return its store row
     (:func:`lmswarm.experiments.store.run_row`). ``keep`` (a path relative to the store's
     folder ``root``; empty: not kept) is where to save the run's arrays (``RunResult.save``);
-    the row names it. With ``plan_information`` the row has the plans' information."""
+    the row names it. With ``plan_information`` the row has the plans' information. The row's
+    ``cpu_s`` is the simulation's CPU time in this process."""
     from lmswarm.sim.simulator import simulate
 
+    c0 = time.process_time()
     res = simulate(cell.scenario, seed, replicate, netem=cell.netem, score_plans=plan_information)
+    cpu_s = time.process_time() - c0  # this process's CPU time, whatever else the machine runs
     if keep:
         path = Path(root) / keep
         path.parent.mkdir(parents=True, exist_ok=True)
         res.save(path)
-    return run_row(res, cell.id, cell.factors, plan_information, keep or None)
+    return run_row(res, cell.id, cell.factors, plan_information, keep or None) | {"cpu_s": cpu_s}
 
 
 def _worker(args: tuple[Cell, int, int, bool, str, str]) -> dict[str, Any]:
