@@ -175,7 +175,8 @@ def test_report_states_command_code_version_and_seeds(out):
     res = load(out)
     assert res.n_cpu == 24 and 0 < res.cpu_s <= res.wall_s * 1.05
     rate = 24 / (res.cpu_s / 60)
-    assert f"CPU time {res.cpu_s / 60:.1f} CPU-minutes: {rate:.1f} replicates per CPU-minute" in text
+    cost = f"CPU time {res.cpu_s / 60:.1f} CPU-minutes: {rate:.1f} replicates per CPU-minute"
+    assert cost in text
     assert "study seed 5" in text and "SeedSequence(5, spawn_key=(r, ...))" in text
     assert "radius 150" in text
 
