@@ -110,6 +110,10 @@ class ParticleFilter:
         N: int | None = None,
     ):
         self.model = model
+        if _jit.enabled():  # the compiled likelihood loaded now, not in the first fusion
+            from lmswarm.model.fusion_kernel import warm
+
+            warm(model)
         self.cfg = cfg
         self.prior = prior
         self.area = area

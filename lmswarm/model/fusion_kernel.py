@@ -31,7 +31,7 @@ import numpy as np
 
 from lmswarm import _jit
 
-__all__ = ["pair_loglik", "pair_prob"]
+__all__ = ["pair_loglik", "pair_prob", "warm"]
 
 _SQRT1_2 = math.sqrt(0.5)
 _THREE_PI = 3 * np.pi
@@ -233,3 +233,15 @@ def pair_loglik(
     par = _constants(model, floor)
     _kernel(X, P, cells, det, ch, tt, par, model._Gx, model._dGx, np.empty((0, 0)), ll, alive)
     return ll, alive
+
+
+_warm: list[bool] = []
+
+
+def warm(model) -> None:
+    """Compile (or load from the disk cache) the kernel now, once per process: importing
+    numba and loading the kernel take about a second, which a swarm agent must not spend in
+    its first fusion, on a deadline (the filter calls this when it is built)."""
+    if not _warm:
+        pair_loglik(model, np.zeros((1, 3)) + 1.0, np.zeros((1, 3)), np.zeros(1, np.int64), 0.0)
+        _warm.append(True)

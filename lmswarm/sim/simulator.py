@@ -167,6 +167,14 @@ class Simulation:
         self._sent: list[Sent] = []
         self._delivered: list[Delivered] = []
         self._result: RunResult | None = None
+        # the packets of this tick decoded once for every receiver (their codecs are equal:
+        # one scenario's L and key), bytes -> Psi; a packet that fails is decoded by each
+        c0 = self.agents[0].codec
+        self._one_codec = all(
+            (a.codec.L, a.codec.key, a.codec.context) == (c0.L, c0.key, c0.context)
+            for a in self.agents
+        )
+        self._decoded: dict[bytes, Psi] = {}
 
     # -- driving -------------------------------------------------------------------------------
     @property
@@ -195,7 +203,7 @@ class Simulation:
         k, K, tm, rec = self.k, self.K, self.scenario.timing, self.record
         actions = self._checked(actions)
         world, agents, order = self.world, self.agents, self.order
-        self._sent, self._delivered = [], []
+        self._sent, self._delivered, self._decoded = [], [], {}
         t0 = k * tm.tick_s
         for i, ag in enumerate(agents):
             ag.start_tick(k, world.measure(i, k, ag.s) if k >= 1 else None)
@@ -366,7 +374,14 @@ class Simulation:
     def _hand(
         self, t: float, t_arr: float, sender: int, i: int, tick: int, data: bytes, late: bool
     ) -> None:
-        psi = self.agents[i].receive_bytes(data)
+        ag = self.agents[i]
+        psi = self._decoded.get(data) if self._one_codec else None
+        if psi is None:
+            psi = ag.receive_bytes(data)
+            if psi is not None and self._one_codec:
+                self._decoded[data] = psi
+        else:  # what receive_bytes does with the bytes it decodes
+            ag.receive(psi)
         self._delivered.append(Delivered(t, t_arr, sender, i, tick, psi, late))
 
     def _put(self, t: float, i: int, psi: Psi, data: bytes) -> None:
