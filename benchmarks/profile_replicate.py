@@ -10,6 +10,13 @@ shared machine charges other processes' time slices to whichever call was preemp
 for the detail only). Runs on this tree and on the trees before the package split (it looks
 for the old module names), so the same script profiles both sides. Prints one JSON line
 per seed.
+
+``--trees A B ...`` profiles each seed on each source tree in turn (the order alternating
+seed by seed), each run in a fresh ``python -S`` with ``PYTHONPATH`` = the tree and this
+interpreter's site-packages (as ``bench_replicate.py`` runs them), then prints per tree the
+mean CPU seconds per replicate of each group and its share::
+
+    python benchmarks/profile_replicate.py --seeds 0 1 2 3 --trees ../base .
 """
 
 from __future__ import annotations
@@ -19,7 +26,11 @@ import cProfile
 import json
 import os
 import pstats
+import subprocess
+import sys
+import sysconfig
 import time
+from pathlib import Path
 
 for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_v, "1")
@@ -81,11 +92,49 @@ def profile(seed: int, cprofile: int = 0) -> dict:
     return row
 
 
+GROUPS = ("planning", "fusion", "search", "other")
+
+
+def _child(tree: Path, seed: int) -> dict:
+    paths = sysconfig.get_paths()
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(tree), paths["purelib"]]))
+    out = subprocess.run(
+        [sys.executable, "-S", __file__, "--seeds", str(seed)],
+        env=env,
+        cwd=tree,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def compare(trees: list[Path], seeds: list[int]) -> None:
+    """Each seed on each tree, alternating; then the mean per tree and group."""
+    got: dict[str, list[dict]] = {str(t): [] for t in trees}
+    for i, s in enumerate(seeds):
+        for t in trees if i % 2 == 0 else trees[::-1]:
+            row = _child(t, s) | {"tree": str(t)}
+            got[str(t)].append(row)
+            print(json.dumps(row), flush=True)
+    for t, rows in got.items():
+        total = sum(r["cpu_s"] for r in rows) / len(rows)
+        mean = {g: sum(r[g] for r in rows) / len(rows) for g in GROUPS}
+        load = [round(r["load1"], 1) for r in rows]
+        row = {"tree": t, "cpu_s": round(total, 3), "load1": [min(load), max(load)]}
+        row |= {g: f"{mean[g]:.3f} ({mean[g] / total:.0%})" for g in GROUPS}
+        print(json.dumps(row))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seeds", type=int, nargs="*", default=[0])
     ap.add_argument("--cprofile", type=int, default=0, metavar="N")
+    ap.add_argument("--trees", type=Path, nargs="*", help="source trees to profile in turn")
     a = ap.parse_args()
+    if a.trees:
+        compare([t.resolve() for t in a.trees], a.seeds)
+        return
     for s in a.seeds:
         print(json.dumps(profile(s, a.cprofile)), flush=True)
 
