@@ -49,6 +49,33 @@ def _worker(args: tuple[Cell, int, int, bool, str, str]) -> dict[str, Any]:
     return run_replicate(*args)
 
 
+def _preload(cells: Sequence[Cell]) -> None:
+    """What every worker's first replicate would build, built once here before the workers
+    start: the simulator's modules, the planner's tables of each seeker model and the
+    compiled likelihood (about a second of CPU per worker). Forked workers inherit them;
+    workers started otherwise build their own, as before."""
+    from lmswarm import _jit
+    from lmswarm.experiments.tasks import mp_context
+
+    if mp_context().get_start_method() != "fork":
+        return
+    from lmswarm.model.seeker import SeekerModel
+    from lmswarm.sim import simulator  # noqa: F401  (imported for the workers)
+
+    seen = set()
+    for c in cells:
+        sc = c.scenario
+        key = (sc.seeker, sc.quantizer, sc.prior)
+        if key in seen:
+            continue
+        seen.add(key)
+        model = SeekerModel(*key)
+        if _jit.enabled():
+            from lmswarm.model.fusion_kernel import warm
+
+            warm(model)
+
+
 @dataclass(frozen=True)
 class Done:
     """What :func:`run_cells` did: replicates ``run`` now, ``resumed`` (found done), and
@@ -133,6 +160,8 @@ def run_cells(
                 on_progress(bar.done, total)
 
         t0 = time.monotonic()
+        if jobs > 1 and dask is None and tasks:
+            _preload([t[0] for t in tasks])
         run_tasks(_worker, tasks, jobs, done_one, dask=dask, dask_timeout=dask_timeout)
         sessions[-1].update(replicates_run=len(tasks), elapsed_s=round(time.monotonic() - t0, 1))
         store.set_meta("sessions", json.dumps(sessions))
