@@ -265,22 +265,26 @@ class ParticleFilter:
             return
         thr = self.cfg.ess_threshold * self.N
         phi = 0.0
+        ess_final = None  # ESS of the final lw when the last stage computed it
         for _ in range(100):  # tempering stages; each keeps ESS at the threshold
             rest = 1.0 - phi
-            if not self.cfg.tempering or ess_of(self.lw + rest * ll_new) >= thr:
-                self.lw = self.lw + rest * ll_new
+            lw = self.lw + rest * ll_new
+            if not self.cfg.tempering or (ess_final := ess_of(lw)) >= thr:
+                self.lw = lw
                 phi = 1.0
                 break
+            ess_final = None
             delta = self._bisect(ll_new, rest, thr)
             self.lw = self.lw + delta * ll_new
             phi += delta
             ll_new = self._resample_move(ll_new, phi, poses, outcomes)
         if phi < 1.0:  # pathological: finish in one go
             self.lw = self.lw + (1.0 - phi) * ll_new
+            ess_final = None
         self.ll = self.ll + ll_new
         self._poses = np.concatenate([self._poses, poses])
         self._outcomes = np.concatenate([self._outcomes, outcomes])
-        if ess_of(self.lw) < thr:
+        if (ess_of(self.lw) if ess_final is None else ess_final) < thr:
             self._resample_move(np.zeros(self.N), 1.0, poses[:0], outcomes[:0])
 
     def predictive_tail(self, poses: np.ndarray, outcomes: np.ndarray) -> np.ndarray:

@@ -16,10 +16,13 @@ same order, in one loop over particles and measurements (compiled by numba, ``_j
   its bar ``t`` (the MH moves' bound, :meth:`ParticleFilter._history_loglik`), as the numpy
   path stops it at the end of the chunk.
 
-The floating-point operations are numpy's, operation for operation; only the elementary
-functions differ in their last bit (numpy's SIMD log, log1p and arctan2 against the C
-library's, scipy's ndtr against ``erfc``), so the log-likelihoods agree within 1e-12
-relative (``tests/test_fusion_kernel.py``), not bit for bit. ``LMSWARM_KERNELS=numpy``
+The floating-point operations are numpy's, operation for operation, but for the distance
+(the square root of dx^2 + dy^2, where numpy takes hypot: the same value within an ulp) and
+the elementary functions, which differ in their last bit (numpy's SIMD log, log1p and
+arctan2 against the C library's, scipy's ndtr against ``erf``/``erfc``), so the
+log-likelihoods agree within 1e-12 relative (``tests/test_fusion_kernel.py``), not bit for
+bit. A detection whose rss cell alone has mass below floor / 2 scores log floor without its
+bearing (its probability is below the floor whatever the bearing). ``LMSWARM_KERNELS=numpy``
 runs today's numpy path.
 """
 
@@ -85,7 +88,8 @@ def _kernel(  # noqa: PLR0912, PLR0915 (one loop, numba compiles it whole)
             for m in range(chunks[c, 0], chunks[c, 1]):
                 dx = x - poses[m, 0]
                 dy = y - poses[m, 1]
-                if silent and dx * dx + dy * dy >= R2:
+                d2 = dx * dx + dy * dy
+                if silent and d2 >= R2:
                     if write:
                         p_out[n, m] = 0.0 if det[m] else 1.0
                     elif det[m]:
@@ -93,7 +97,7 @@ def _kernel(  # noqa: PLR0912, PLR0915 (one loop, numba compiles it whole)
                         if not ll[n] + acc >= t[n]:
                             break
                     continue
-                dist = math.hypot(dx, dy)
+                dist = math.sqrt(d2)  # hypot's value within an ulp, at a tenth of its cost
                 if silent and not dist < R:
                     if write:
                         p_out[n, m] = 0.0 if det[m] else 1.0
@@ -104,11 +108,6 @@ def _kernel(  # noqa: PLR0912, PLR0915 (one loop, numba compiles it whole)
                     continue
                 g = max(R - dist, 0.0)  # eq. 5
                 mr = mu * math.log1p(g / al) / _LN10  # eq. 4
-                delta = math.atan2(dy, dx) - poses[m, 2]  # eq. 6, wrapped to (-pi, pi]
-                if delta > np.pi:
-                    delta -= _TWO_PI
-                if delta <= -np.pi:
-                    delta += _TWO_PI
                 # cell mass: ndtr((m - lo) / s) - ndtr((m - hi) / s) (eq. 21)
                 # ndtr branch for branch as scipy forms it (0.5 + 0.5 erf(x) near 0, 1 - 0.5
                 # erfc(|x|) above, x = a / sqrt 2) with the C library's erf and erfc: near 1
@@ -126,6 +125,18 @@ def _kernel(  # noqa: PLR0912, PLR0915 (one loop, numba compiles it whole)
                         if xe > 0:
                             q = 1.0 - q
                     pr = q if k == 0 else pr - q
+                if det[m] and not write and pr < 0.5 * floor:
+                    # a detection in a cell this far from m: P = pr pb < floor whatever the
+                    # bearing (pb <= 1), so its term is log floor (no arctan2 needed)
+                    acc += log_floor
+                    if not ll[n] + acc >= t[n]:
+                        break
+                    continue
+                delta = math.atan2(dy, dx) - poses[m, 2]  # eq. 6, wrapped to (-pi, pi]
+                if delta > np.pi:
+                    delta -= _TWO_PI
+                if delta <= -np.pi:
+                    delta += _TWO_PI
                 # bearing mass: G(bhi - delta) - G(blo - delta), G the wrapped noise's CDF
                 gv = 0.0
                 for k in range(2):
