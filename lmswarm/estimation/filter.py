@@ -43,6 +43,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from lmswarm import _jit
 from lmswarm.config import FilterConfig, PriorConfig
 from lmswarm.estimation.metrics import gaussian_entropy
 from lmswarm.estimation.resampling import ess_of, get_resampler, normalize, systematic
@@ -109,6 +110,10 @@ class ParticleFilter:
         N: int | None = None,
     ):
         self.model = model
+        if _jit.enabled():  # the compiled likelihood loaded now, not in the first fusion
+            from lmswarm.model.fusion_kernel import warm
+
+            warm(model)
         self.cfg = cfg
         self.prior = prior
         self.area = area
@@ -260,22 +265,26 @@ class ParticleFilter:
             return
         thr = self.cfg.ess_threshold * self.N
         phi = 0.0
+        ess_final = None  # ESS of the final lw when the last stage computed it
         for _ in range(100):  # tempering stages; each keeps ESS at the threshold
             rest = 1.0 - phi
-            if not self.cfg.tempering or ess_of(self.lw + rest * ll_new) >= thr:
-                self.lw = self.lw + rest * ll_new
+            lw = self.lw + rest * ll_new
+            if not self.cfg.tempering or (ess_final := ess_of(lw)) >= thr:
+                self.lw = lw
                 phi = 1.0
                 break
+            ess_final = None
             delta = self._bisect(ll_new, rest, thr)
             self.lw = self.lw + delta * ll_new
             phi += delta
             ll_new = self._resample_move(ll_new, phi, poses, outcomes)
         if phi < 1.0:  # pathological: finish in one go
             self.lw = self.lw + (1.0 - phi) * ll_new
+            ess_final = None
         self.ll = self.ll + ll_new
         self._poses = np.concatenate([self._poses, poses])
         self._outcomes = np.concatenate([self._outcomes, outcomes])
-        if ess_of(self.lw) < thr:
+        if (ess_of(self.lw) if ess_final is None else ess_final) < thr:
             self._resample_move(np.zeros(self.N), 1.0, poses[:0], outcomes[:0])
 
     def predictive_tail(self, poses: np.ndarray, outcomes: np.ndarray) -> np.ndarray:
@@ -495,6 +504,11 @@ class ParticleFilter:
         ``t : (n,)``: each term is <= 0, so a row is dropped (its sum left partial,
         an upper bound of the full one) once its partial sum falls below its ``t``."""
         P, O, floor = self._poses, self._outcomes, self.cfg.lik_floor
+        if _jit.enabled():  # the same sums and stops, in one compiled loop
+            from lmswarm.model.fusion_kernel import pair_loglik
+
+            chunks = list(_newest_first(O.size, *_MH_CHUNKS))
+            return pair_loglik(self.model, X, P, O, floor, chunks, t)
         ll, alive = np.zeros(len(X)), np.ones(len(X), dtype=bool)
         for ch in _newest_first(O.size, *_MH_CHUNKS):
             if not alive.any():

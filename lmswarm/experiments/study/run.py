@@ -28,15 +28,18 @@ def run_replicate(
     """Simulate one replicate of ``cell`` and return its store row
     (:func:`lmswarm.experiments.store.run_row`). ``keep`` (a path relative to the store's
     folder ``root``; empty: not kept) is where to save the run's arrays (``RunResult.save``);
-    the row names it. With ``plan_information`` the row has the plans' information."""
+    the row names it. With ``plan_information`` the row has the plans' information. The row's
+    ``cpu_s`` is the simulation's CPU time in this process."""
     from lmswarm.sim.simulator import simulate
 
+    c0 = time.process_time()
     res = simulate(cell.scenario, seed, replicate, netem=cell.netem, score_plans=plan_information)
+    cpu_s = time.process_time() - c0  # this process's CPU time, whatever else the machine runs
     if keep:
         path = Path(root) / keep
         path.parent.mkdir(parents=True, exist_ok=True)
         res.save(path)
-    return run_row(res, cell.id, cell.factors, plan_information, keep or None)
+    return run_row(res, cell.id, cell.factors, plan_information, keep or None) | {"cpu_s": cpu_s}
 
 
 def _worker(args: tuple[Cell, int, int, bool, str, str]) -> dict[str, Any]:
@@ -44,6 +47,33 @@ def _worker(args: tuple[Cell, int, int, bool, str, str]) -> dict[str, Any]:
 
     resolve(args[0].scenario.planner.method)  # a policy:pkg.module:fn, in a fresh worker too
     return run_replicate(*args)
+
+
+def _preload(cells: Sequence[Cell]) -> None:
+    """What every worker's first replicate would build, built once here before the workers
+    start: the simulator's modules, the planner's tables of each seeker model and the
+    compiled likelihood (about a second of CPU per worker). Forked workers inherit them;
+    workers started otherwise build their own, as before."""
+    from lmswarm import _jit
+    from lmswarm.experiments.tasks import mp_context
+
+    if mp_context().get_start_method() != "fork":
+        return
+    from lmswarm.model.seeker import SeekerModel
+    from lmswarm.sim import simulator  # noqa: F401  (imported for the workers)
+
+    seen = set()
+    for c in cells:
+        sc = c.scenario
+        key = (sc.seeker, sc.quantizer, sc.prior)
+        if key in seen:
+            continue
+        seen.add(key)
+        model = SeekerModel(*key)
+        if _jit.enabled():
+            from lmswarm.model.fusion_kernel import warm
+
+            warm(model)
 
 
 @dataclass(frozen=True)
@@ -130,6 +160,8 @@ def run_cells(
                 on_progress(bar.done, total)
 
         t0 = time.monotonic()
+        if jobs > 1 and dask is None and tasks:
+            _preload([t[0] for t in tasks])
         run_tasks(_worker, tasks, jobs, done_one, dask=dask, dask_timeout=dask_timeout)
         sessions[-1].update(replicates_run=len(tasks), elapsed_s=round(time.monotonic() - t0, 1))
         store.set_meta("sessions", json.dumps(sessions))
