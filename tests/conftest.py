@@ -1,4 +1,5 @@
-"""Test-suite settings: Hypothesis writes nothing into the checkout.
+"""Test-suite settings: Hypothesis writes nothing into the checkout; the compiled kernels are
+in numba's disk cache before the first test.
 
 No example database (``database=None``: every run draws the examples of its own seed), and
 Hypothesis's other caches (e.g. the constants it collects from the source) go to a temporary
@@ -16,6 +17,16 @@ settings.register_profile("lmswarm", database=None)
 settings.load_profile("lmswarm")
 _HOME = tempfile.TemporaryDirectory(prefix="lmswarm-hypothesis-")
 set_hypothesis_home_dir(_HOME.name)
+
+
+def pytest_sessionstart(session) -> None:
+    """Compile the kernels once (or load them from the cache) before any test starts a swarm:
+    in a fresh clone every agent process would otherwise compile them at once, on the run's
+    deadlines, and miss plans."""
+    from lmswarm.cli.app import warm_kernels
+    from lmswarm.config import Scenario
+
+    warm_kernels(Scenario())
 
 
 def pytest_unconfigure(config) -> None:

@@ -500,6 +500,24 @@ def _radio(a: argparse.Namespace, role: str, n: int, key: bytes | None):
     return conf, WireCounter(planes)  # a UDP radio plane has no kernel counters
 
 
+def warm_kernels(sc: Scenario) -> None:
+    """Compile the compiled kernels, or load them from numba's disk cache, once in this
+    process (lmswarm._jit): on a fresh install the first swarm would otherwise compile them in
+    every child at once (about 6 s of CPU each), on the run's deadlines. A no-op on the
+    pure-numpy path."""
+    from lmswarm import _jit
+
+    if not _jit.enabled():
+        return
+    from lmswarm.model.fusion_kernel import warm
+    from lmswarm.model.seeker import SeekerModel
+    from lmswarm.planning.information import warm_kernels as warm_planner
+
+    model = SeekerModel(sc.seeker, sc.quantizer, sc.prior)
+    warm_planner(model)
+    warm(model)
+
+
 def cmd_swarm(a: argparse.Namespace) -> int:
     from agents import keys
     from agents.launcher import run_swarm
@@ -529,6 +547,7 @@ def cmd_swarm(a: argparse.Namespace) -> int:
     from lmswarm.cli.recordings import live_address
 
     view = live_address(a.foxglove) if a.foxglove else None  # checked here: one line, exit 2
+    warm_kernels(sc)
     p = sc.planner
     auth = "unauthenticated (--insecure)" if key is None else "authenticated"
     print(
