@@ -421,7 +421,7 @@ class AgentProcess:
         self._join(connect_timeout)
         pending: P.Tick | None = None
         started = False
-        next_hello = 0.0
+        next_hello, hello_s = 0.0, 0.1
         while True:
             stop.check()
             if self.world_gone:
@@ -442,7 +442,11 @@ class AgentProcess:
                     if self.split and self.multicast:
                         self.r.put(P.key(self.swarm, "alive", "radio", self.id), b"")
                     self._put_control(hello)
-                    next_hello = time.monotonic() + 0.1
+                    # 0.1 s, doubling up to 1 s: a prompt start on loopback, and on a slow
+                    # shared link (20 kbit/s) ten Hellos a second from every agent were more
+                    # than the link carried before the start
+                    next_hello = time.monotonic() + hello_s
+                    hello_s = min(2 * hello_s, 1.0)
                 if item is None or (pending := self._handle(item)) is None:
                     continue
             tick = self._latest(pending)
