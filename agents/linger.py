@@ -22,11 +22,12 @@ can be made across it).
 
 from __future__ import annotations
 
-import contextlib
 import os
 import socket
 import struct
 import threading
+
+from agents.wire import process_sockets
 
 PERIOD_S = 0.05  # how often new sockets are looked for
 _OFF = struct.pack("ii", 0, 0)
@@ -37,47 +38,37 @@ def clear_linger(seen: set[int] | None = None) -> int:
     sockets done: those changed and those not TCP; it is updated); returns how many had it on."""
     seen = set() if seen is None else seen
     changed = 0
-    with contextlib.suppress(OSError):
-        for fd in os.listdir("/proc/self/fd"):
-            try:
-                target = os.readlink(f"/proc/self/fd/{fd}")
-            except OSError:
-                continue
-            if not target.startswith("socket:["):
-                continue
-            inode = int(target[8:-1])
-            if inode in seen:
-                continue
-            try:
-                dup = os.dup(int(fd))
-            except OSError:
-                continue
-            try:
-                s = socket.socket(fileno=dup)
-            except (OSError, ValueError):
-                os.close(dup)
-                seen.add(inode)
-                continue
-            try:
-                with s:
-                    if s.type != socket.SOCK_STREAM or s.family not in (
-                        socket.AF_INET,
-                        socket.AF_INET6,
-                    ):
-                        seen.add(inode)
-                        continue
-                    on, _ = struct.unpack(
-                        "ii", s.getsockopt(socket.SOL_SOCKET, socket.SO_LINGER, 8)
-                    )
-                    if on:
-                        # before this copy is closed: if Zenoh closed its fd meanwhile, this is
-                        # the last close and it must not linger either
-                        s.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, _OFF)
-                        changed += 1
-                        seen.add(inode)  # (one without it yet is looked at again: Zenoh
-                        # sets it once the link is connected)
-            except OSError:
-                continue
+    for fd, inode in process_sockets():
+        if inode in seen:
+            continue
+        try:
+            dup = os.dup(fd)
+        except OSError:
+            continue
+        try:
+            s = socket.socket(fileno=dup)
+        except (OSError, ValueError):
+            os.close(dup)
+            seen.add(inode)
+            continue
+        try:
+            with s:
+                if s.type != socket.SOCK_STREAM or s.family not in (
+                    socket.AF_INET,
+                    socket.AF_INET6,
+                ):
+                    seen.add(inode)
+                    continue
+                on, _ = struct.unpack("ii", s.getsockopt(socket.SOL_SOCKET, socket.SO_LINGER, 8))
+                if on:
+                    # before this copy is closed: if Zenoh closed its fd meanwhile, this is
+                    # the last close and it must not linger either
+                    s.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, _OFF)
+                    changed += 1
+                    seen.add(inode)  # (one without it yet is looked at again: Zenoh
+                    # sets it once the link is connected)
+        except OSError:
+            continue
     return changed
 
 

@@ -19,7 +19,7 @@ import contextlib
 import os
 import socket
 import struct
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 
 # offsets in struct tcp_info (linux/tcp.h)
@@ -33,6 +33,19 @@ def port_of(endpoint: str) -> int | None:
         return int(endpoint.split("#", maxsplit=1)[0].rsplit(":", 1)[1])
     except (IndexError, ValueError):
         return None
+
+
+def process_sockets() -> Iterator[tuple[int, int]]:
+    """``(fd, inode)`` of every socket this process holds, read from ``/proc/self/fd``
+    (nothing where it cannot be read); an fd closed while it is read is skipped."""
+    with contextlib.suppress(OSError):
+        for fd in os.listdir("/proc/self/fd"):
+            try:
+                target = os.readlink(f"/proc/self/fd/{fd}")
+            except OSError:
+                continue
+            if target.startswith("socket:["):
+                yield int(fd), int(target[8:-1])
 
 
 def _tcp_ports() -> dict[int, tuple[int, int, str]]:
@@ -67,31 +80,23 @@ class WireCounter:
     def sample(self) -> dict[str, dict[str, int]]:
         """Totals so far per plane: ``bytes_sent``, ``bytes_received``, ``segments_sent``."""
         ports = _tcp_ports()
-        with contextlib.suppress(OSError):
-            for fd in os.listdir("/proc/self/fd"):
-                try:
-                    target = os.readlink(f"/proc/self/fd/{fd}")
-                except OSError:
-                    continue
-                if not target.startswith("socket:["):
-                    continue
-                inode = int(target[8:-1])
-                if inode not in ports or ports[inode][2] == "0A":  # not TCP, or listening
-                    continue
-                plane = self._plane(*ports[inode][:2])
-                if plane is None:
-                    continue
-                try:
-                    with socket.socket(fileno=os.dup(int(fd))) as s:
-                        info = s.getsockopt(socket.IPPROTO_TCP, socket.TCP_INFO, _INFO_LEN)
-                except OSError:
-                    continue
-                if len(info) < _BYTES_SENT + 8:
-                    continue
-                (sent,) = struct.unpack_from("=Q", info, _BYTES_SENT)
-                (recv,) = struct.unpack_from("=Q", info, _BYTES_RECEIVED)
-                (segs,) = struct.unpack_from("=I", info, _SEGS_OUT)
-                self.last[inode] = (plane, sent, recv, segs)
+        for fd, inode in process_sockets():
+            if inode not in ports or ports[inode][2] == "0A":  # not TCP, or listening
+                continue
+            plane = self._plane(*ports[inode][:2])
+            if plane is None:
+                continue
+            try:
+                with socket.socket(fileno=os.dup(fd)) as s:
+                    info = s.getsockopt(socket.IPPROTO_TCP, socket.TCP_INFO, _INFO_LEN)
+            except OSError:
+                continue
+            if len(info) < _BYTES_SENT + 8:
+                continue
+            (sent,) = struct.unpack_from("=Q", info, _BYTES_SENT)
+            (recv,) = struct.unpack_from("=Q", info, _BYTES_RECEIVED)
+            (segs,) = struct.unpack_from("=I", info, _SEGS_OUT)
+            self.last[inode] = (plane, sent, recv, segs)
         out = {
             p: dict.fromkeys(("bytes_sent", "bytes_received", "segments_sent"), 0)
             for p in self.planes

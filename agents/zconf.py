@@ -73,6 +73,19 @@ def make_config(
     return conf
 
 
+MESSAGES = (  # every kind of message Zenoh's access control rules name
+    "put",
+    "delete",
+    "declare_subscriber",
+    "query",
+    "reply",
+    "declare_queryable",
+    "liveliness_token",
+    "liveliness_query",
+    "declare_liveliness_subscriber",
+)
+
+
 def _rule(rid: str, flow: str, messages: Sequence[str], keys: Sequence[str]) -> dict:
     return {
         "id": rid,
@@ -164,17 +177,7 @@ def acl(swarm: str, n_agents: int, plane: str = "shared") -> dict:
             watching[1],
         ]
         per_role[f"agent{i}"] = rules
-    everything = [
-        "put",
-        "delete",
-        "declare_subscriber",
-        "query",
-        "reply",
-        "declare_queryable",
-        "liveliness_token",
-        "liveliness_query",
-        "declare_liveliness_subscriber",
-    ]
+    everything = list(MESSAGES)
     rules = [_rule("egress", "egress", everything, [k("**")])]
     subjects = [{"id": "members", "cert_common_names": list(per_role)}]
     policies = [{"rules": ["egress"], "subjects": ["members"]}]
@@ -239,16 +242,7 @@ def udp_radio_acl(swarm: str) -> dict:
     def k(*parts: str) -> str:
         return "/".join(["lmswarm", swarm, *parts])
 
-    radio = [
-        "put",
-        "declare_subscriber",
-        "query",
-        "reply",
-        "declare_queryable",
-        "liveliness_token",
-        "liveliness_query",
-        "declare_liveliness_subscriber",
-    ]
+    radio = [m for m in MESSAGES if m != "delete"]
     rule = {
         "id": "radio",
         "flows": ["ingress", "egress"],
