@@ -13,6 +13,7 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_v, "1")
 
 import argparse  # noqa: E402
+import math  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -60,10 +61,16 @@ def _fmt_comms(d: dict) -> str | None:
     return "\n".join(out)
 
 
+def _num(x, spec: str) -> str:
+    """``x`` formatted by ``spec``, or ``n/a`` where it is missing or not finite (a printed
+    line holds no NaN: e.g. the efficiency of a run whose bound is not finite)."""
+    return format(x, spec) if x is not None and math.isfinite(x) else "n/a"
+
+
 def _fmt_summary(d: dict) -> str:
     return (
-        f"final RMSE {d['rmse']:.2f} units   entropy {d['entropy']:.3f} nat   "
-        f"sqrt(CRB) {d['crb_sqrt']:.2f}   efficiency {d['efficiency']:.2f}   "
+        f"final RMSE {_num(d['rmse'], '.2f')} units   entropy {_num(d['entropy'], '.3f')} nat   "
+        f"sqrt(CRB) {_num(d['crb_sqrt'], '.2f')}   efficiency {_num(d['efficiency'], '.2f')}   "
         f"decision {d['decision_ms_median']:.1f} ms (median)   wall {d['wall_s']:.1f} s"
     )
 
