@@ -89,16 +89,13 @@ def _kernel(  # noqa: PLR0912, PLR0915 (one loop, numba compiles it whole)
                 dx = x - poses[m, 0]
                 dy = y - poses[m, 1]
                 d2 = dx * dx + dy * dy
-                if silent and d2 >= R2:
-                    if write:
-                        p_out[n, m] = 0.0 if det[m] else 1.0
-                    elif det[m]:
-                        acc += log_floor
-                        if not ll[n] + acc >= t[n]:
-                            break
-                    continue
-                dist = math.sqrt(d2)  # hypot's value within an ulp, at a tenth of its cost
-                if silent and not dist < R:
+                # out of range: first on the squared distance, then on the distance itself
+                out = silent and d2 >= R2
+                dist = 0.0
+                if not out:
+                    dist = math.sqrt(d2)  # hypot's value within an ulp, at a tenth of its cost
+                    out = silent and not dist < R
+                if out:
                     if write:
                         p_out[n, m] = 0.0 if det[m] else 1.0
                     elif det[m]:
