@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 import lmswarm.planning.coverage as cov
+from lmswarm import _jit
 from lmswarm.config import ConfigError, DynamicsConfig, SeekerConfig
 from lmswarm.model.dynamics import feasible, inside, rollout
 from lmswarm.planning.coverage import (
@@ -201,3 +202,53 @@ def test_bad_shapes_are_rejected():
         coverage_fitness(np.zeros((2, 20), dtype=int), S0, GOAL, DYN, SEEKER, SMALL)
     with pytest.raises(ValueError, match="s0 must be"):
         coverage_fitness(np.zeros((1, 3, 20), dtype=int), S0, GOAL, DYN, SEEKER, SMALL)
+
+
+@pytest.mark.skipif(not _jit.available(), reason="numba is not installed (the fast extra)")
+@pytest.mark.parametrize(
+    ("fov", "cell"), [(30.0, 100.0), (60.0, 50.0), (90.0, 50.0), (120.0, 25.0), (180.0, 150.0)]
+)
+def test_compiled_counts_equal_numpy_counts(fov, cell, monkeypatch):
+    """The compiled count is the numpy path's, exactly: random poses, some outside the area, on
+    grids of one word and of several (cell 25: 80 cells a row), every footprint mode."""
+    rng = np.random.default_rng(int(fov) + int(cell))
+    seeker = SeekerConfig(fov_deg=fov, range_max=600.0)
+    cfg = GAConfig(cell=cell)
+    B, M = 30, 40
+    poses = np.concatenate(
+        [rng.uniform(-1300, 1300, (B, M, 2)), rng.uniform(-7, 7, (B, M, 1))], axis=-1
+    )
+    poses[0, :, 2] = np.pi / 2  # horizontal rays at fov 90: the tilted boundary
+    monkeypatch.setattr(_jit, "MODE", "numpy")
+    want = cov._covered_counts(poses, DYN, seeker, cfg)
+    monkeypatch.setattr(_jit, "MODE", "numba")
+    got = cov._covered_counts(poses, DYN, seeker, cfg)
+    np.testing.assert_array_equal(got, want)
+    assert want.min() > 0
+
+
+@pytest.mark.skipif(not _jit.available(), reason="numba is not installed (the fast extra)")
+def test_compiled_plan_routes_equal_numpy(monkeypatch):
+    """The genetic algorithm plans the same routes on both paths (the counts are exact)."""
+    runs = {}
+    for mode in ("numpy", "numba"):
+        monkeypatch.setattr(_jit, "MODE", mode)
+        runs[mode] = plan_routes(S0, GOAL, DYN, SEEKER, SMALL, np.random.default_rng(3), n_steps=30)
+    np.testing.assert_array_equal(runs["numba"][0], runs["numpy"][0])
+    np.testing.assert_array_equal(runs["numba"][1]["best"], runs["numpy"][1]["best"])
+
+
+@pytest.mark.skipif(not _jit.available(), reason="numba is not installed (the fast extra)")
+def test_compiled_repair_equals_numpy(monkeypatch):
+    """The compiled repair returns the numpy path's routes and states exactly, from starts
+    near the walls (many repairs) and from an unsafe start."""
+    rng = np.random.default_rng(5)
+    s0 = np.array([[-900.0, 950.0, 2.0, 200.0], [800.0, 0.0, 0.0, 200.0], [0.0, 0.0, 1.0, 3.0]])
+    A = rng.integers(0, 3, size=(25, 3, 60))
+    monkeypatch.setattr(_jit, "MODE", "numpy")
+    want = repair_routes(s0, A, DYN)
+    monkeypatch.setattr(_jit, "MODE", "numba")
+    got = repair_routes(s0, A, DYN)
+    assert (want[0] != A).any()  # some genes were repaired
+    np.testing.assert_array_equal(got[0], want[0])
+    np.testing.assert_array_equal(got[1], want[1])

@@ -523,6 +523,10 @@ def warm_kernels(sc: Scenario) -> None:
     model = SeekerModel(sc.seeker, sc.quantizer, sc.prior)
     warm_planner(model)
     warm(model)
+    if sc.planner.method == "coverage":
+        from lmswarm.planning.coverage_kernel import warm as warm_coverage
+
+        warm_coverage()
 
 
 def cmd_swarm(a: argparse.Namespace) -> int:

@@ -88,16 +88,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lmswarm import _jit
 from lmswarm.config import DynamicsConfig, SeekerConfig, check
 from lmswarm.model.dynamics import inside, step, turn_circle_fits
+from lmswarm.planning.coverage_kernel import _SPAN
 
 #: the paper's offset of the route end from the estimated emitter position (section 5.2.2)
 END_OFFSET = (100.0, 100.0)
 
-#: (1 << k) - 1 for k = 0..64: masks of the k lowest bits
-_LOW = np.array([(1 << k) - 1 for k in range(65)], dtype=np.uint64)
-#: _SPAN[65 a + b]: bits a..b-1 set (zero when b <= a)
-_SPAN = (_LOW[None, :] & ~_LOW[:, None]).ravel()
 _POP8 = np.array([bin(i).count("1") for i in range(256)], dtype=np.int64)
 _CHUNK = 1 << 16  # elements of the (poses x rows) arrays built at once
 
@@ -175,7 +173,7 @@ def grid_centres(dyn: DynamicsConfig, cfg: GAConfig) -> tuple[np.ndarray, float]
 
 
 def _bound(b: np.ndarray, lower_if_sin_positive: bool):
-    """The row cut of the half-plane bounded by the ray at angle ``b : (B, M, 1)``.
+    """The row cut of the half-plane bounded by the ray at angle ``b : (B, M)``.
 
     On the row at height dy above the pose the half-plane is ``dx >= k dy`` or ``dx <= k dy``
     with ``k = cot(b)``; returns ``k`` and the offsets ``(o_lo, o_hi)`` (0 or -+inf) such that
@@ -187,6 +185,32 @@ def _bound(b: np.ndarray, lower_if_sin_positive: bool):
     k = np.cos(b) / sb
     lower = (sb > 0) == lower_if_sin_positive
     return k, np.where(lower, 0.0, -np.inf), np.where(lower, np.inf, 0.0)
+
+
+def _pose_terms(poses: np.ndarray, centres: np.ndarray, side: float, seeker: SeekerConfig):
+    """What the footprint's row cuts need of each pose of ``poses : (B, M, >=3)``, in grid units.
+
+    Returns ``u, v : (B, M)`` the pose's column and row (centres at the integers 0..n-1),
+    ``j0 : (B, M)`` its first row within ``Rg``, ``cut : (B, M, 6)`` the two half-planes'
+    ``k, o_lo, o_hi`` (`_bound`) bounded by the rays at phi -+ fov, ``mode`` (0: the full disc,
+    fov >= 180 degrees; 1: the disc and both half-planes, fov <= 90; 2: the disc and either)
+    and ``Rg``, range_max in grid units.
+    """
+    c0 = centres[0]
+    u = (poses[..., 0] - c0) / side
+    v = (poses[..., 1] - c0) / side
+    phi = poses[..., 2]
+    Rg = seeker.range_max / side
+    fov = seeker.fov
+    j0 = np.ceil(v - Rg)  # first row within Rg
+    if fov >= math.pi:
+        return u, v, j0, np.zeros(u.shape + (6,)), 0, Rg
+    # H1 = {cross(e(phi - fov), d) >= 0}: dx >= k dy when sin(phi - fov) < 0
+    k1, l1, h1 = _bound(phi - fov, lower_if_sin_positive=False)
+    # H2 = {cross(d, e(phi + fov)) >= 0}: dx >= k dy when sin(phi + fov) > 0
+    k2, l2, h2 = _bound(phi + fov, lower_if_sin_positive=True)
+    cut = np.stack([k1, l1, h1, k2, l2, h2], axis=-1)
+    return u, v, j0, cut, 1 if fov <= 0.5 * math.pi else 2, Rg
 
 
 def _row_masks(poses: np.ndarray, centres: np.ndarray, side: float, seeker: SeekerConfig):
@@ -202,29 +226,21 @@ def _row_masks(poses: np.ndarray, centres: np.ndarray, side: float, seeker: Seek
     B = poses.shape[0]
     n = centres.size
     nw = -(-n // 64)
-    c0 = centres[0]
-    u = (poses[..., 0, None] - c0) / side  # (B, M, 1)
-    v = (poses[..., 1, None] - c0) / side
-    phi = poses[..., 2, None]
-    Rg = seeker.range_max / side
-    fov = seeker.fov
+    u2, v2, j02, cut, mode, Rg = _pose_terms(poses, centres, side, seeker)
+    u, v, j0 = u2[..., None], v2[..., None], j02[..., None]  # (B, M, 1)
     m = math.floor(2.0 * Rg) + 1  # at most m rows lie within Rg of a pose
-    j0 = np.ceil(v - Rg)  # first row within Rg
     dy = (j0 - v) + np.arange(m, dtype=float)  # (B, M, m): row centre minus pose, grid units
     h2 = Rg * Rg - dy * dy
     half = np.sqrt(np.maximum(h2, 0.0))
     lo_d = np.where(h2 >= 0.0, u - half, np.inf)  # the disc's chord, absolute columns
     hi_d = u + half
-    if fov >= math.pi:  # full disc
+    if mode == 0:  # full disc
         cuts = [(lo_d, hi_d)]
     else:
-        # H1 = {cross(e(phi - fov), d) >= 0}: dx >= k dy when sin(phi - fov) < 0
-        k1, l1, h1 = _bound(phi - fov, lower_if_sin_positive=False)
-        # H2 = {cross(d, e(phi + fov)) >= 0}: dx >= k dy when sin(phi + fov) > 0
-        k2, l2, h2_ = _bound(phi + fov, lower_if_sin_positive=True)
+        k1, l1, h1, k2, l2, h2_ = (cut[..., i, None] for i in range(6))
         t1 = u + k1 * dy
         t2 = u + k2 * dy
-        if fov <= 0.5 * math.pi:  # convex sector: disc & H1 & H2
+        if mode == 1:  # convex sector: disc & H1 & H2
             lo = np.maximum(np.maximum(lo_d, t1 + l1), t2 + l2)
             hi = np.minimum(np.minimum(hi_d, t1 + h1), t2 + h2_)
             cuts = [(lo, hi)]
@@ -266,6 +282,11 @@ def _covered_counts(poses: np.ndarray, dyn, seeker, cfg) -> np.ndarray:
     """Covered cells of each batch element of ``poses : (B, M, >=3)``: ``(B,)`` int."""
     centres, side = grid_centres(dyn, cfg)
     B, M = poses.shape[:2]
+    if _jit.enabled():  # the same counts, bit for bit, in one compiled loop
+        from lmswarm.planning.coverage_kernel import covered_counts
+
+        Rg = seeker.range_max / side
+        return covered_counts(poses, centres[0], side, seeker.fov, Rg, centres.size)
     chunk = max(1, _CHUNK // max(1, M * centres.size))
     out = np.empty(B, dtype=np.int64)
     for i in range(0, B, chunk):  # chunks of the population bound the memory
@@ -324,6 +345,10 @@ def repair_routes(
     whose new heading points most towards the centre; with no safe action (only from an unsafe
     start) the most centre-pointing action. Safe routes are returned unchanged.
     """
+    if _jit.enabled():  # the same routes and states, in one compiled loop
+        from lmswarm.planning.coverage_kernel import repair
+
+        return repair(s0, A, dyn)
     A = np.asarray(A, dtype=np.int64)
     P, n, K = A.shape
     out = np.empty_like(A)

@@ -63,6 +63,10 @@ def _preload(cells: Sequence[Cell]) -> None:
     from lmswarm.sim import simulator  # noqa: F401  (imported for the workers)
 
     seen = set()
+    if _jit.enabled() and any(c.scenario.planner.method == "coverage" for c in cells):
+        from lmswarm.planning.coverage_kernel import warm as warm_coverage
+
+        warm_coverage()
     for c in cells:
         sc = c.scenario
         key = (sc.seeker, sc.quantizer, sc.prior)

@@ -1,0 +1,204 @@
+"""The coverage baseline's fitness count as one compiled loop: covered cells per individual.
+
+:func:`lmswarm.planning.coverage._row_masks` cuts every row of cell centres within range of a
+pose by the seeker's footprint as some thirty numpy calls on ``(B, M, rows)`` arrays, and
+scatters each pose's column masks into a ``(B, M, n)`` array before OR-ing them over the
+poses: the genetic algorithm calls it fifty times a generation, and it was two thirds of a
+coverage replicate's CPU time. :func:`covered_counts` does the same per (individual, pose,
+row) in one loop, OR-ing each interval's bits straight into the individual's row masks.
+
+The per-pose values that need elementary functions (the half-planes' slopes ``cot(phi -+
+fov)``, from numpy's sin and cos) are computed by numpy, as before; the loop does only what
+IEEE 754 rounds exactly (``+ - * /``, ``sqrt``, ``ceil``, ``floor``, comparisons) in the
+numpy path's order, so the counts are the numpy path's bit for bit
+(``tests/test_coverage.py``). ``LMSWARM_KERNELS=numpy`` runs the numpy path.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from lmswarm import _jit
+
+__all__ = ["covered_counts", "repair", "warm"]
+
+#: (1 << k) - 1 for k = 0..64: masks of the k lowest bits
+_LOW = np.array([(1 << k) - 1 for k in range(65)], dtype=np.uint64)
+#: _SPAN[65 a + b]: bits a..b-1 set (zero when b <= a), the column masks of both paths
+_SPAN = (_LOW[None, :] & ~_LOW[:, None]).ravel()
+
+
+@_jit.njit
+def _kernel(  # noqa: PLR0912, PLR0915 (one loop, numba compiles it whole)
+    poses: np.ndarray,
+    c0: float,
+    side: float,
+    fov: float,
+    mode: int,
+    Rg: float,
+    m: int,
+    n: int,
+    span: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """Covered cells ``out : (B,)`` int64 of ``poses : (B, M, >=3)``.
+
+    ``c0`` the first cell centre and ``side`` the cell side (`grid_centres`), ``fov`` the
+    half-angle; ``mode``: 0 the full disc, 1 the disc and both half-planes (fov <= 90
+    degrees), 2 the disc and either half-plane; ``m`` rows per pose; ``n`` cells a side;
+    ``span : (65 * 65,)`` the bit spans. Per pose, ``_pose_terms``' values, then per row
+    ``_row_masks``' cut, in their order of operations.
+    """
+    B, M = poses.shape[0], poses.shape[1]
+    nw = (n + 63) // 64
+    RR = Rg * Rg
+    mask = np.zeros((n, nw), dtype=np.uint64)
+    k1 = l1 = h1 = k2 = l2 = h2 = 0.0
+    for b in range(B):
+        mask[:] = 0
+        for p in range(M):
+            up = (poses[b, p, 0] - c0) / side
+            vp = (poses[b, p, 1] - c0) / side
+            j0 = np.ceil(vp - Rg)  # first row within Rg
+            base = j0 - vp
+            if mode != 0:  # coverage._bound of the rays at phi - fov and phi + fov
+                s1 = math.sin(poses[b, p, 2] - fov)
+                s1 = 1e-12 if abs(s1) < 1e-12 else s1
+                k1 = math.cos(poses[b, p, 2] - fov) / s1
+                l1, h1 = (-np.inf, 0.0) if s1 > 0 else (0.0, np.inf)  # lower iff sin < 0
+                s2 = math.sin(poses[b, p, 2] + fov)
+                s2 = 1e-12 if abs(s2) < 1e-12 else s2
+                k2 = math.cos(poses[b, p, 2] + fov) / s2
+                l2, h2 = (0.0, np.inf) if s2 > 0 else (-np.inf, 0.0)  # lower iff sin > 0
+            for r in range(m):
+                row = j0 + r
+                if row < 0.0 or row >= n:
+                    continue  # a row outside the grid
+                dy = base + r
+                hh = RR - dy * dy
+                half = math.sqrt(max(hh, 0.0))
+                lo_d = up - half if hh >= 0.0 else np.inf
+                hi_d = up + half
+                for c in range(2 if mode == 2 else 1):
+                    if mode == 0:
+                        lo, hi = lo_d, hi_d
+                    elif mode == 1:
+                        t1 = up + k1 * dy
+                        t2 = up + k2 * dy
+                        lo = max(lo_d, t1 + l1, t2 + l2)
+                        hi = min(hi_d, t1 + h1, t2 + h2)
+                    elif c == 0:
+                        t1 = up + k1 * dy
+                        lo, hi = max(lo_d, t1 + l1), min(hi_d, t1 + h1)
+                    else:
+                        t2 = up + k2 * dy
+                        lo, hi = max(lo_d, t2 + l2), min(hi_d, t2 + h2)
+                    a = min(max(np.ceil(lo), 0.0), float(n))
+                    e = min(max(np.floor(hi) + 1.0, 0.0), float(n))
+                    if e <= a:
+                        continue  # an empty cut
+                    i = int(row)
+                    for w in range(nw):
+                        aw = min(max(a - 64 * w, 0.0), 64.0)
+                        ew = min(max(e - 64 * w, 0.0), 64.0)
+                        mask[i, w] |= span[int(aw * 65.0 + ew)]
+        total = 0
+        for i in range(n):
+            for w in range(nw):
+                x = mask[i, w]
+                while x:  # Kernighan's popcount: one pass per set bit
+                    x &= x - np.uint64(1)
+                    total += 1
+        out[b] = total
+
+
+def covered_counts(
+    poses: np.ndarray, c0: float, side: float, fov: float, Rg: float, n: int
+) -> np.ndarray:
+    """Covered cells ``(B,)`` int64 of ``poses : (B, M, >=3)`` (the arguments of `_kernel`)."""
+    mode = 0 if fov >= math.pi else (1 if fov <= 0.5 * math.pi else 2)
+    out = np.empty(poses.shape[0], dtype=np.int64)
+    m = math.floor(2.0 * Rg) + 1
+    P = np.ascontiguousarray(poses, dtype=float)
+    _kernel(P, float(c0), float(side), float(fov), mode, float(Rg), int(m), int(n), _SPAN, out)
+    return out
+
+
+@_jit.njit
+def _repair_kernel(
+    s0: np.ndarray, A: np.ndarray, dyn: np.ndarray, par: np.ndarray, area: float, states: np.ndarray
+) -> None:
+    """`lmswarm.planning.coverage.repair_routes` in place: ``A : (P, n, K)`` int64 repaired,
+    ``states : (P, n, K, 4)`` filled, from ``s0 : (n, 4)``. Each (individual, agent) route is
+    repaired on its own, step by step: an unsafe action becomes the safe one (of 0, 1, 2)
+    whose new heading points most towards the centre, the first on ties. ``dyn``: v, dt, w,
+    c dt, |d| dt; ``par``: w dt, and dynamics.turn_circle_fits' h, off and R."""
+    P, n, K = A.shape
+    v, dt, omega, cdt, ddt = dyn[0], dyn[1], dyn[2], dyn[3], dyn[4]
+    wdt, h, off, R = par[0], par[1], par[2], par[3]
+    cur = np.empty(4)
+    nxt = np.empty(4)
+    for p in range(P):
+        for i in range(n):
+            cur[:] = s0[i]
+            for k in range(K):
+                g = A[p, i, k]
+                best = -np.inf
+                alt = g
+                for t in range(4):  # the gene, then (if it is unsafe) actions 0, 1, 2
+                    a = g if t == 0 else t - 1
+                    turn = 0.0 if a == 0 else (-1.0 if a == 1 else 1.0)  # dynamics.TURN
+                    # dynamics.step (eq. 2), with angles.wrap
+                    q = cur[2] + turn * omega * dt
+                    phi = np.pi - (np.pi - q) % (2.0 * np.pi)
+                    x = cur[0] + v * math.cos(phi) * dt
+                    y = cur[1] + v * math.sin(phi) * dt
+                    gam = cur[3] - cdt - ddt * abs(turn)
+                    # coverage._safe: inside, fuel, and dynamics.turn_circle_fits
+                    safe = abs(x) <= area and abs(y) <= area and gam >= 0.0
+                    if safe:
+                        fits = False
+                        for sign in (-1.0, 1.0):
+                            th = phi + sign * wdt
+                            cx = x + h * math.cos(th) - sign * off * math.sin(th)
+                            cy = y + h * math.sin(th) + sign * off * math.cos(th)
+                            fits = fits or (abs(cx) + R <= area and abs(cy) + R <= area)
+                        safe = fits
+                    if t == 0:
+                        if safe:
+                            nxt[0], nxt[1], nxt[2], nxt[3] = x, y, phi, gam
+                            break
+                        continue
+                    toward = -(x * math.cos(phi) + y * math.sin(phi))
+                    if not safe:
+                        toward = toward - 1e12
+                    if toward > best:
+                        best, alt = toward, a
+                        nxt[0], nxt[1], nxt[2], nxt[3] = x, y, phi, gam
+                A[p, i, k] = alt
+                states[p, i, k] = nxt
+                cur[:] = nxt
+
+
+def repair(s0: np.ndarray, A: np.ndarray, dyn) -> tuple[np.ndarray, np.ndarray]:
+    """`lmswarm.planning.coverage.repair_routes` compiled: the same routes and states."""
+    A = np.array(A, dtype=np.int64)  # a copy, repaired in place
+    P, n, K = A.shape
+    states = np.empty((P, n, K, 4))
+    pars = np.array([dyn.v, dyn.dt, dyn.omega, dyn.c * dyn.dt, abs(dyn.d) * dyn.dt], dtype=float)
+    R = dyn.turn_radius
+    circle = np.array(
+        [dyn.omega * dyn.dt, 0.5 * dyn.v * dyn.dt, R * np.cos(0.5 * dyn.omega * dyn.dt), R]
+    )
+    _repair_kernel(np.ascontiguousarray(s0, dtype=float), A, pars, circle, float(dyn.area), states)
+    return A, states
+
+
+def warm() -> None:
+    """Compile both kernels (or load them from numba's disk cache) with one tiny call each."""
+    from lmswarm.config import DynamicsConfig
+
+    covered_counts(np.zeros((1, 1, 3)), -1.0, 2.0, 1.0, 1.0, 1)
+    repair(np.zeros((1, 4)), np.zeros((1, 1, 1), dtype=np.int64), DynamicsConfig())
