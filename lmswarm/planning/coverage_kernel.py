@@ -1,17 +1,25 @@
-"""The coverage baseline's fitness count as one compiled loop: covered cells per individual.
+"""The coverage baseline's genetic algorithm as compiled loops: the fitness count and the repair.
 
 :func:`lmswarm.planning.coverage._row_masks` cuts every row of cell centres within range of a
 pose by the seeker's footprint as some thirty numpy calls on ``(B, M, rows)`` arrays, and
 scatters each pose's column masks into a ``(B, M, n)`` array before OR-ing them over the
-poses: the genetic algorithm calls it fifty times a generation, and it was two thirds of a
-coverage replicate's CPU time. :func:`covered_counts` does the same per (individual, pose,
-row) in one loop, OR-ing each interval's bits straight into the individual's row masks.
+poses; :func:`~lmswarm.planning.coverage.repair_routes` steps 800 routes at once through 100
+steps of numpy calls on small arrays. The two were 85 % of a coverage replicate's CPU time.
 
-The per-pose values that need elementary functions (the half-planes' slopes ``cot(phi -+
-fov)``, from numpy's sin and cos) are computed by numpy, as before; the loop does only what
-IEEE 754 rounds exactly (``+ - * /``, ``sqrt``, ``ceil``, ``floor``, comparisons) in the
-numpy path's order, so the counts are the numpy path's bit for bit
-(``tests/test_coverage.py``). ``LMSWARM_KERNELS=numpy`` runs the numpy path.
+* :func:`covered_counts` does the count per (individual, pose, row) in one loop, OR-ing each
+  interval's bits straight into the individual's row masks. The per-pose elementary functions
+  (the half-planes' slopes ``cot(phi -+ fov)``) are numpy's sin and cos, computed before the
+  loop as before; the loop does only what IEEE 754 rounds exactly (``+ - * /``, ``sqrt``,
+  ``ceil``, ``floor``, comparisons) in the numpy path's order, so the counts are the numpy
+  path's bit for bit.
+* :func:`repair` repairs each (individual, agent) route on its own, step by step, with
+  `lmswarm.model.dynamics.step` and ``turn_circle_fits`` written out in their order of
+  operations. Its sin and cos are the C library's (a state depends on the step before, so
+  numpy cannot compute them first); numpy's float64 sin and cos are the C library's on the
+  builds we test, so the repaired routes are the same bit for bit there.
+
+``tests/test_coverage.py`` compares both with the numpy path, and ``LMSWARM_KERNELS=numpy``
+runs the numpy path.
 """
 
 from __future__ import annotations
@@ -33,6 +41,7 @@ _SPAN = (_LOW[None, :] & ~_LOW[:, None]).ravel()
 @_jit.njit
 def _kernel(  # noqa: PLR0912, PLR0915 (one loop, numba compiles it whole)
     poses: np.ndarray,
+    trig: np.ndarray,
     c0: float,
     side: float,
     fov: float,
@@ -45,11 +54,12 @@ def _kernel(  # noqa: PLR0912, PLR0915 (one loop, numba compiles it whole)
 ) -> None:
     """Covered cells ``out : (B,)`` int64 of ``poses : (B, M, >=3)``.
 
-    ``c0`` the first cell centre and ``side`` the cell side (`grid_centres`), ``fov`` the
-    half-angle; ``mode``: 0 the full disc, 1 the disc and both half-planes (fov <= 90
-    degrees), 2 the disc and either half-plane; ``m`` rows per pose; ``n`` cells a side;
-    ``span : (65 * 65,)`` the bit spans. Per pose, ``_pose_terms``' values, then per row
-    ``_row_masks``' cut, in their order of operations.
+    ``trig : (4, B, M)``: numpy's sin and cos of phi - fov, then of phi + fov (unused for the
+    full disc); ``c0`` the first cell centre and ``side`` the cell side (`grid_centres`);
+    ``fov`` the half-angle; ``mode``: 0 the full disc, 1 the disc and both half-planes (fov <=
+    90 degrees), 2 the disc and either half-plane; ``m`` rows per pose; ``n`` cells a side;
+    ``span : (65 * 65,)`` the bit spans. Per pose `_pose_terms`' values, then per row
+    `_row_masks`' cut, in their order of operations.
     """
     B, M = poses.shape[0], poses.shape[1]
     nw = (n + 63) // 64
@@ -64,18 +74,19 @@ def _kernel(  # noqa: PLR0912, PLR0915 (one loop, numba compiles it whole)
             j0 = np.ceil(vp - Rg)  # first row within Rg
             base = j0 - vp
             if mode != 0:  # coverage._bound of the rays at phi - fov and phi + fov
-                s1 = math.sin(poses[b, p, 2] - fov)
+                s1 = trig[0, b, p]
                 s1 = 1e-12 if abs(s1) < 1e-12 else s1
-                k1 = math.cos(poses[b, p, 2] - fov) / s1
+                k1 = trig[1, b, p] / s1
                 l1, h1 = (-np.inf, 0.0) if s1 > 0 else (0.0, np.inf)  # lower iff sin < 0
-                s2 = math.sin(poses[b, p, 2] + fov)
+                s2 = trig[2, b, p]
                 s2 = 1e-12 if abs(s2) < 1e-12 else s2
-                k2 = math.cos(poses[b, p, 2] + fov) / s2
+                k2 = trig[3, b, p] / s2
                 l2, h2 = (0.0, np.inf) if s2 > 0 else (-np.inf, 0.0)  # lower iff sin > 0
-            for r in range(m):
+            r0, r1 = 0, m  # the window's rows inside the grid
+            r0 = max(r0, int(-j0)) if j0 < 0.0 else r0
+            r1 = min(r1, int(n - j0)) if j0 + m > n else r1
+            for r in range(r0, r1):
                 row = j0 + r
-                if row < 0.0 or row >= n:
-                    continue  # a row outside the grid
                 dy = base + r
                 hh = RR - dy * dy
                 half = math.sqrt(max(hh, 0.0))
@@ -106,11 +117,14 @@ def _kernel(  # noqa: PLR0912, PLR0915 (one loop, numba compiles it whole)
                         mask[i, w] |= span[int(aw * 65.0 + ew)]
         total = 0
         for i in range(n):
-            for w in range(nw):
+            for w in range(nw):  # popcount by the SWAR sums of bit pairs, nibbles, bytes
                 x = mask[i, w]
-                while x:  # Kernighan's popcount: one pass per set bit
-                    x &= x - np.uint64(1)
-                    total += 1
+                x = x - ((x >> np.uint64(1)) & np.uint64(0x5555555555555555))
+                x = (x & np.uint64(0x3333333333333333)) + (
+                    (x >> np.uint64(2)) & np.uint64(0x3333333333333333)
+                )
+                x = (x + (x >> np.uint64(4))) & np.uint64(0x0F0F0F0F0F0F0F0F)
+                total += int((x * np.uint64(0x0101010101010101)) >> np.uint64(56))
         out[b] = total
 
 
@@ -122,7 +136,13 @@ def covered_counts(
     out = np.empty(poses.shape[0], dtype=np.int64)
     m = math.floor(2.0 * Rg) + 1
     P = np.ascontiguousarray(poses, dtype=float)
-    _kernel(P, float(c0), float(side), float(fov), mode, float(Rg), int(m), int(n), _SPAN, out)
+    trig = np.empty((4,) + P.shape[:2])
+    if mode != 0:  # the elementary functions by numpy, as coverage._bound takes them
+        np.sin(P[..., 2] - fov, out=trig[0])
+        np.cos(P[..., 2] - fov, out=trig[1])
+        np.sin(P[..., 2] + fov, out=trig[2])
+        np.cos(P[..., 2] + fov, out=trig[3])
+    _kernel(P, trig, float(c0), float(side), float(fov), mode, float(Rg), m, int(n), _SPAN, out)
     return out
 
 
