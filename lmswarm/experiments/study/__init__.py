@@ -51,10 +51,22 @@ Modules: :mod:`~lmswarm.experiments.study.factors` (the factor table),
 :mod:`~lmswarm.experiments.study.report` and :mod:`~lmswarm.experiments.study.figures`.
 """
 
+from typing import Any
+
 from lmswarm.experiments.study.factors import FACTORS, STRUCTURAL, Factor, apply_factor
-from lmswarm.experiments.study.report import report_rows
 from lmswarm.experiments.study.run import run_replicate, run_study
 from lmswarm.experiments.study.spec import REFERENCES, Cell, Study, cell_id
+
+
+def __getattr__(name: str) -> Any:
+    """``report_rows``, imported when first asked for: the report needs scipy.stats (about a
+    second of CPU to import), which a run that writes no report (``montecarlo``,
+    ``table2``) does not."""
+    if name == "report_rows":
+        from lmswarm.experiments.study.report import report_rows
+
+        return report_rows
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 __all__ = [
     "FACTORS",
