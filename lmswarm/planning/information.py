@@ -257,29 +257,25 @@ def _rb_compiled(
         ancs.append(anc)
         Us.append(rng.random((len(anc), 3)))
     Z = np.zeros((int(start[-1]), S), dtype=np.int64)  # each node's outcomes (none at the last)
-    Zf = np.zeros((F, S), dtype=np.int64)
     # one draw per group of poses sharing the ancestors: the fixed poses and the levels
-    # before the tail, then the tail's levels (elementwise, so the outcomes of a pose do not
-    # depend on the poses drawn beside it)
-    thin = [tail > 0 and j + 1 >= M - tail for j in range(M - 1)]
-    for t in (False, True):
-        js = [j for j in range(M - 1) if thin[j] == t]
-        parts = [(np.arange(F), Uf, -1)] if F and not t else []
-        for j in js:
-            U = np.broadcast_to(Us[j][None], (n[j], len(ancs[j]), 3))
-            parts.append((np.arange(F + start[j], F + start[j + 1]), U, j))
-        if not parts:
-            continue
-        loc = loc_all.take(np.concatenate([p[0] for p in parts]))
-        a = ancs[js[0]] if t else anc0
-        z = tab.sample(loc, a, np.concatenate([p[1] for p in parts]), tab.no_detection(loc))
-        k = 0
-        for rows, _, j in parts:
-            if j < 0:
-                Zf[:] = z[k : k + F]
-            else:
-                Z[start[j] : start[j + 1], : z.shape[1]] = z[k : k + n[j]]
-            k += len(rows)
+    # before the tail (the located rows 0 .. F + start[h]), then the tail's levels (rows
+    # F + start[h] .. F + start[M - 1]); elementwise, so the outcomes of a pose do not depend
+    # on the poses drawn beside it, and the no-detection probabilities are taken at the
+    # ancestors only (sample's own, the values no_detection gives there)
+    h = M - 1 if tail == 0 else max(M - 1 - tail, 0)  # the levels 0 .. h - 1 before the tail
+    if F or h:
+        U = [Uf] if F else []
+        U += [np.broadcast_to(Us[j][None], (n[j], S, 3)) for j in range(h)]
+        z = tab.sample(loc_all.take(slice(0, F + start[h])), anc0, np.concatenate(U))
+        Zf = z[:F]
+        Z[: start[h]] = z[F:]
+    else:
+        Zf = np.zeros((0, S), dtype=np.int64)
+    if h < M - 1:
+        a = ancs[h]
+        U = [np.broadcast_to(Us[j][None], (n[j], len(a), 3)) for j in range(h, M - 1)]
+        z = tab.sample(loc_all.take(slice(F + start[h], F + start[M - 1])), a, np.concatenate(U))
+        Z[start[h] : start[M - 1], : len(a)] = z
     par = np.concatenate([np.asarray(p, dtype=np.int64) for *_, p in tree])
     inv = np.stack([np.asarray(i, dtype=np.int64) for _, _, i, _ in tree])
     srows = np.array([S if F else 1, *(len(a) for a in ancs)], dtype=np.int64)
@@ -290,7 +286,7 @@ def _rb_compiled(
         np.ascontiguousarray(W, dtype=float),
         np.ascontiguousarray(i[:F]),
         np.ascontiguousarray(jj[:F]),
-        Zf,
+        np.ascontiguousarray(Zf),
         np.ascontiguousarray(i[F:]),
         np.ascontiguousarray(jj[F:]),
         Z,
@@ -374,14 +370,18 @@ def _rb_marginals(  # noqa: PLR0912, PLR0915 (one compiled loop: a kernel calls 
         for s in range(srows[0]):
             o = Zf[f, s]
             a, b = o // L, o % L
+            det = o < L * L
             mx = 0.0
             for n in range(N):
                 i, j = If[f, n], Jf[f, n]
-                if o < L * L:
-                    lk = np.float64(Rf[i * L + a]) * Bf[j * L + b]
+                # out of range (the zero row): a detection has likelihood 0, no detection 1
+                if i == zero:
+                    if det:
+                        V[0, s, n] = 0.0
+                elif det:
+                    V[0, s, n] *= np.float64(Rf[i * L + a]) * Bf[j * L + b]
                 else:
-                    lk = min(max(1.0 - np.float64(RX[i, 2]) * BX[j, 2], 0.0), 1.0)
-                V[0, s, n] *= lk
+                    V[0, s, n] *= min(max(1.0 - np.float64(RX[i, 2]) * BX[j, 2], 0.0), 1.0)
                 mx = max(mx, V[0, s, n])
             if mx > 0:  # rescaled (a row's scale cancels): no underflow over many poses
                 rm = 1.0 / mx
@@ -449,13 +449,19 @@ def _rb_marginals(  # noqa: PLR0912, PLR0915 (one compiled loop: a kernel calls 
                     sp = 0 if rows == 1 else s * stride[lev]
                     o = Z[p, s]
                     a, b = o // L, o % L
+                    det = o < L * L
                     mx = 0.0
                     for n in range(N):
-                        if o < L * L:
-                            lk = np.float64(Rf[I[p, n] * L + a]) * Bf[J[p, n] * L + b]
-                        else:
-                            lk = nd[n]
-                        v = V[pp, sp, n] * lk
+                        v = V[pp, sp, n]
+                        if not det:
+                            v *= nd[n]
+                        elif v != 0.0:  # (a weight of 0 stays 0: the tables are finite)
+                            i = I[p, n]
+                            # out of range (the zero row): a detection has likelihood 0
+                            if i == zero:
+                                v = 0.0
+                            else:
+                                v *= np.float64(Rf[i * L + a]) * Bf[J[p, n] * L + b]
                         Vc[k, s, n] = v
                         mx = max(mx, v)
                     if mx > 0:
