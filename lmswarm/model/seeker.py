@@ -414,21 +414,21 @@ class CellTables:
         """Table rows of particles ``X : (N, 3)`` seen from ``poses : (P, 3)``.
 
         A particle out of range (``beyond_range = "silent"``) reads the zero row of m, where
-        every quantity is 0 (or 1: no detection) whatever delta, so its ``j`` is left 0 when
-        most pairs are out of range and only the pairs in range are computed."""
+        every quantity is 0 (or 1: no detection) whatever delta, so its ``j`` is left 0 and
+        only the pairs in range are computed (however many are in range: once the squared
+        distances are taken, the pairs in range cost less than every pair again)."""
         poses = np.atleast_2d(poses)
         model = self.model
         if model.silent and poses.shape[0] * len(X) >= _SPARSE_MIN:
             k, dist, dx, dy = model.in_range(X, poses)
-            if k.size <= _SPARSE_SHARE * poses.shape[0] * len(X):
-                pi, ni = np.divmod(k, len(X))
-                i = np.full(poses.shape[0] * len(X), self._zero, dtype=np.int64)
-                j = np.zeros(i.size, dtype=np.int64)
-                m = mean_rss(model.cfg.range_max - dist, X[ni, 2], model.cfg.mu)  # eq. 4
-                i[k] = np.minimum((m * self._inv_hm + 0.5).astype(np.int64), self._zero - 1)
-                delta = _relative_bearing(dx, dy, poses[pi, 2])  # eq. 6
-                j[k] = ((delta + np.pi) * self._inv_hd + 0.5).astype(np.int64)
-                return Located(i.reshape(poses.shape[0], -1), j.reshape(poses.shape[0], -1))
+            pi, ni = np.divmod(k, len(X))
+            i = np.full(poses.shape[0] * len(X), self._zero, dtype=np.int64)
+            j = np.zeros(i.size, dtype=np.int64)
+            m = mean_rss(model.cfg.range_max - dist, X[:, 2].take(ni), model.cfg.mu)  # eq. 4
+            i[k] = np.minimum((m * self._inv_hm + 0.5).astype(np.int64), self._zero - 1)
+            delta = _relative_bearing(dx, dy, poses[:, 2].take(pi))  # eq. 6
+            j[k] = ((delta + np.pi) * self._inv_hd + 0.5).astype(np.int64)
+            return Located(i.reshape(poses.shape[0], -1), j.reshape(poses.shape[0], -1))
         m, inr, delta = model.geometry(X, poses)
         i = np.minimum((m * self._inv_hm + 0.5).astype(np.int64), self._zero - 1)
         if self.model.silent:
