@@ -282,7 +282,7 @@ def _rb_compiled(
     stride = np.array([TAIL_THIN if j + 1 == M - tail else 1 for j in range(M)], dtype=np.int64)
     lo, hi = _bands(tab)
     i, jj = loc_all.i, loc_all.j
-    buf, off, qa, qw, side, roff = _rb_marginals(
+    buf, off, qa, qw, nw, side, roff, wcls, woff, nrow = _rb_marginals(
         np.ascontiguousarray(W, dtype=float),
         np.ascontiguousarray(i[:F]),
         np.ascontiguousarray(jj[:F]),
@@ -305,7 +305,22 @@ def _rb_compiled(
     )
     logbuf = np.maximum(buf, _TINY32)  # the floor _information puts under p before its log
     np.log(logbuf, out=logbuf)
-    return _rb_total(buf, logbuf, off, qa, qw, side, roff, _wq(tab), start.astype(np.int64), inv)
+    return _rb_total(
+        buf,
+        logbuf,
+        off,
+        qa,
+        qw,
+        nw,
+        side,
+        roff,
+        wcls,
+        woff,
+        nrow,
+        _wq(tab),
+        start.astype(np.int64),
+        inv,
+    )
 
 
 _TINY32 = float(np.float32(1e-30))
@@ -328,10 +343,13 @@ def _rb_marginals(  # noqa: PLR0912, PLR0915 (one compiled loop: a kernel calls 
     ``srows[j]`` (a child's row s reads its parent's row ``s * stride[j]``, or row 0 of a
     parent with one row).
 
-    Returns, for every node, the outcome marginals p(r, q) of each weight row (eq. 15; flat,
-    node p's block ``(qw[p], Qb, srows)`` at ``off[p]``, rss nodes ``qa[p]:qa[p] + qw[p]``),
-    and per row the no-detection mass and E[H(Z | R)] (``side : (rows of every node, 2)`` from
-    ``roff[p]``).
+    A weight row is p(r | the outcomes drawn on its path), so rows whose drawn outcomes are
+    equal at every pose of the path are equal, bit for bit: each node computes one *class* of
+    equal rows once (in a paper run 58% of the rows are distinct). Returns, for every node,
+    the outcome marginals p(r, q) of each class (eq. 15; flat, node p's block ``(qw[p], Qb,
+    nw[p])`` at ``off[p]``, rss nodes ``qa[p]:qa[p] + qw[p]``), per class the no-detection
+    mass and E[H(Z | R)] (``side : (classes of every node, 2)`` from ``roff[p]``), and the
+    class of each of node p's ``nrow[p]`` rows (``wcls[woff[p]:woff[p] + nrow[p]]``).
 
     These are :func:`_information`'s, :meth:`CellTables.rows`'s and ``lik``'s formulas
     summed in another order: a marginal over the in-range particles only and, for each, over
@@ -341,34 +359,90 @@ def _rb_marginals(  # noqa: PLR0912, PLR0915 (one compiled loop: a kernel calls 
     N = W.size
     Qr, Qb = RX.shape[1] - 3, BX.shape[1] - 3
     F, P, Mlev = If.shape[0], I.shape[0], start.size - 1
-    # the blocks' sizes: each node's band (the rss nodes some particle in range has mass at)
-    qa = np.full(P, Qr, dtype=np.int64)
-    qe = np.zeros(P, dtype=np.int64)
+    # -- the classes of equal rows, from the drawn outcomes alone ---------------------------
+    S0 = srows[0]
+    ru = np.empty(S0, dtype=np.int64)  # the root's rows: equal outcomes at every fixed pose
+    rrep = np.empty(S0, dtype=np.int64)  # (a class's first row)
+    nr = 0
+    for s in range(S0):
+        c = -1
+        for u in range(nr):
+            same = True
+            for f in range(F):
+                if Zf[f, s] != Zf[f, rrep[u]]:
+                    same = False
+                    break
+            if same:
+                c = u
+                break
+        if c < 0:
+            rrep[nr] = s
+            c = nr
+            nr += 1
+        ru[s] = c
     nrow = np.empty(P, dtype=np.int64)
+    woff = np.zeros(P + 1, dtype=np.int64)
+    coff = np.zeros(P + 1, dtype=np.int64)
     for lev in range(Mlev):
         for p in range(start[lev], start[lev + 1]):
             nrow[p] = srows[lev]
-            for n in range(N):
-                i = I[p, n]
-                if i != zero:
-                    qa[p] = min(qa[p], lo[i])
-                    qe[p] = max(qe[p], hi[i] + 1)
+            woff[p + 1] = woff[p] + srows[lev]
+            coff[p + 1] = coff[p] + (srows[lev + 1] if lev + 1 < Mlev else 0)
+    wcls = np.empty(woff[P], dtype=np.int64)  # each node's weight rows' classes
+    nw = np.empty(P, dtype=np.int64)  # and their number
+    ccls = np.empty(coff[P], dtype=np.int64)  # each node's children's rows' classes
+    crep = np.empty(coff[P], dtype=np.int64)  # (a class's first row)
+    nc = np.zeros(P, dtype=np.int64)
+    for lev in range(Mlev):
+        for p in range(start[lev], start[lev + 1]):
+            if lev == 0:
+                wcls[woff[p] : woff[p + 1]] = ru
+                nw[p] = nr
+            else:
+                q = start[lev - 1] + par[p]
+                wcls[woff[p] : woff[p + 1]] = ccls[coff[q] : coff[q + 1]]
+                nw[p] = nc[q]
+            if lev + 1 < Mlev:  # a child's row: its parent's row class and the outcome
+                for s in range(srows[lev + 1]):
+                    sp = 0 if srows[lev] == 1 else s * stride[lev]
+                    key = wcls[woff[p] + sp]
+                    c = -1
+                    for u in range(nc[p]):
+                        r = crep[coff[p] + u]
+                        rp = 0 if srows[lev] == 1 else r * stride[lev]
+                        if Z[p, r] == Z[p, s] and wcls[woff[p] + rp] == key:
+                            c = u
+                            break
+                    if c < 0:
+                        c = nc[p]
+                        crep[coff[p] + c] = s
+                        nc[p] += 1
+                    ccls[coff[p] + s] = c
+    # -- the blocks' sizes: each node's band (the rss nodes some particle in range has mass at)
+    qa = np.full(P, Qr, dtype=np.int64)
+    qe = np.zeros(P, dtype=np.int64)
+    for p in range(P):
+        for n in range(N):
+            i = I[p, n]
+            if i != zero:
+                qa[p] = min(qa[p], lo[i])
+                qe[p] = max(qe[p], hi[i] + 1)
     qw = np.maximum(qe - qa, 0)
     off = np.zeros(P + 1, dtype=np.int64)
     roff = np.zeros(P + 1, dtype=np.int64)
     for p in range(P):
-        off[p + 1] = off[p] + Qb * qw[p] * nrow[p]
-        roff[p + 1] = roff[p] + nrow[p]
+        off[p + 1] = off[p] + Qb * qw[p] * nw[p]
+        roff[p + 1] = roff[p] + nw[p]
     buf = np.zeros(off[P])
     side = np.zeros((roff[P], 2))
-    # the root's weights: W times the fixed poses' likelihoods of each sample's outcomes
-    V = np.empty((1, srows[0], N))
-    for s in range(srows[0]):
+    # the root's weights: W times the fixed poses' likelihoods of each class's outcomes
+    V = np.empty((1, nr, N))
+    for u in range(nr):
         for n in range(N):
-            V[0, s, n] = max(W[n], 1e-300)
+            V[0, u, n] = max(W[n], 1e-300)
     for f in range(F):
-        for s in range(srows[0]):
-            o = Zf[f, s]
+        for u in range(nr):
+            o = Zf[f, rrep[u]]
             a, b = o // L, o % L
             det = o < L * L
             mx = 0.0
@@ -377,42 +451,45 @@ def _rb_marginals(  # noqa: PLR0912, PLR0915 (one compiled loop: a kernel calls 
                 # out of range (the zero row): a detection has likelihood 0, no detection 1
                 if i == zero:
                     if det:
-                        V[0, s, n] = 0.0
+                        V[0, u, n] = 0.0
                 elif det:
-                    V[0, s, n] *= np.float64(Rf[i * L + a]) * Bf[j * L + b]
+                    V[0, u, n] *= np.float64(Rf[i * L + a]) * Bf[j * L + b]
                 else:
-                    V[0, s, n] *= min(max(1.0 - np.float64(RX[i, 2]) * BX[j, 2], 0.0), 1.0)
-                mx = max(mx, V[0, s, n])
+                    V[0, u, n] *= min(max(1.0 - np.float64(RX[i, 2]) * BX[j, 2], 0.0), 1.0)
+                mx = max(mx, V[0, u, n])
             if mx > 0:  # rescaled (a row's scale cancels): no underflow over many poses
                 rm = 1.0 / mx
                 for n in range(N):
-                    V[0, s, n] *= rm
+                    V[0, u, n] *= rm
     nd = np.empty(N)
     hc = np.empty(N)
     t = np.empty(Qb * srows.max())
     for lev in range(Mlev):
-        rows = srows[lev]
-        # the parents' normalized weights, particle-major; below 1e-12 set to 0
-        # (_normalize_rows)
+        # the parents' normalized weights, particle-major, one row per class; below 1e-12
+        # set to 0 (_normalize_rows)
         npar = V.shape[0]
-        Wt = np.empty((npar, N, rows))
+        Wt = np.empty((npar, N, V.shape[1]))
         for k in range(npar):
-            for s in range(rows):
+            ncls = nr if lev == 0 else nc[start[lev - 1] + k]
+            for u in range(ncls):
                 tot = 0.0
                 for n in range(N):
-                    tot += V[k, s, n]
+                    tot += V[k, u, n]
                 # (by the reciprocal: numba's division tests for 0 at every element; a row of
                 # zeros gives NaN, as the numpy path's log-weights of -inf do)
                 rt = 1.0 / tot if tot > 0 else np.nan
                 for n in range(N):
-                    w = V[k, s, n] * rt
-                    Wt[k, n, s] = 0.0 if w < 1e-12 else w
+                    w = V[k, u, n] * rt
+                    Wt[k, n, u] = 0.0 if w < 1e-12 else w
         last = lev == Mlev - 1
-        crows = 1 if last else srows[lev + 1]
-        Vc = np.empty((0 if last else start[lev + 1] - start[lev], crows, N))
+        cmax = 1
+        for p in range(start[lev], start[lev + 1]):
+            cmax = max(cmax, nc[p])
+        Vc = np.empty((0 if last else start[lev + 1] - start[lev], cmax, N))
         for p in range(start[lev], start[lev + 1]):
             k = p - start[lev]
             pp = par[p] if lev > 0 else 0
+            rows = nw[p]
             QR = Qb * rows
             sd = side[roff[p] : roff[p + 1]]
             for n in range(N):
@@ -445,8 +522,9 @@ def _rb_marginals(  # noqa: PLR0912, PLR0915 (one compiled loop: a kernel calls 
                     for e in range(QR):  # the loop vectorizes; 5x faster)
                         seg[e] += t[e] * pr
             if not last:  # the children's weights: the parent's times lik of each outcome
-                for s in range(crows):
-                    sp = 0 if rows == 1 else s * stride[lev]
+                for u in range(nc[p]):
+                    s = crep[coff[p] + u]
+                    sp = wcls[woff[p] + (0 if nrow[p] == 1 else s * stride[lev])]
                     o = Z[p, s]
                     a, b = o // L, o % L
                     det = o < L * L
@@ -462,39 +540,43 @@ def _rb_marginals(  # noqa: PLR0912, PLR0915 (one compiled loop: a kernel calls 
                                 v = 0.0
                             else:
                                 v *= np.float64(Rf[i * L + a]) * Bf[J[p, n] * L + b]
-                        Vc[k, s, n] = v
+                        Vc[k, u, n] = v
                         mx = max(mx, v)
                     if mx > 0:
                         rm = 1.0 / mx
                         for n in range(N):
-                            Vc[k, s, n] *= rm
+                            Vc[k, u, n] *= rm
         V = Vc
-    return buf, off, qa, qw, side, roff
+    return buf, off, qa, qw, nw, side, roff, wcls, woff, nrow
 
 
 @_jit.njit
-def _rb_total(buf, logbuf, off, qa, qw, side, roff, wq, start, inv):
+def _rb_total(buf, logbuf, off, qa, qw, nw, side, roff, wcls, woff, nrow, wq, start, inv):
     """The candidates' information from :func:`_rb_marginals`'s marginals and their logs
     (``logbuf``: log max(p, 1e-30 as float32), as :func:`_information` floors p): each
-    node's I = mean over its rows of H(Z) - E[H(Z | R)], summed along each candidate's path
-    (``inv[j]``: its node at level j). ``(C,)``."""
+    node's I = mean over its rows of H(Z) - E[H(Z | R)] (each row's value its class's, summed
+    in row order), summed along each candidate's path (``inv[j]``: its node at level j).
+    ``(C,)``."""
     Qb, P = wq.shape[0], qa.size
     info = np.empty(P)
     for p in range(P):
-        rows = roff[p + 1] - roff[p]
-        H = np.zeros(rows)
-        Mb = buf[off[p] : off[p + 1]].reshape((qw[p], Qb, rows))
-        Lb = logbuf[off[p] : off[p + 1]].reshape((qw[p], Qb, rows))
+        ncls = nw[p]
+        H = np.zeros(ncls)
+        Mb = buf[off[p] : off[p + 1]].reshape((qw[p], Qb, ncls))
+        Lb = logbuf[off[p] : off[p + 1]].reshape((qw[p], Qb, ncls))
         for q in range(qw[p]):
             for r in range(Qb):
                 w = wq[r, qa[p] + q]
-                for s in range(rows):
+                for s in range(ncls):
                     H[s] += w * (Mb[q, r, s] * Lb[q, r, s])
-        acc = 0.0
-        for s in range(rows):
+        val = np.empty(ncls)
+        for s in range(ncls):
             pnd = min(max(side[roff[p] + s, 0], 0.0), 1.0)
-            acc += -(H[s] + (pnd * np.log(pnd) if pnd > 0 else 0.0)) - side[roff[p] + s, 1]
-        info[p] = acc / rows
+            val[s] = -(H[s] + (pnd * np.log(pnd) if pnd > 0 else 0.0)) - side[roff[p] + s, 1]
+        acc = 0.0
+        for s in range(nrow[p]):
+            acc += val[wcls[woff[p] + s]]
+        info[p] = acc / nrow[p]
     total = np.zeros(inv.shape[1])
     for lev in range(start.size - 1):
         for c in range(inv.shape[1]):
