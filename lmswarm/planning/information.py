@@ -264,7 +264,7 @@ def _rb_compiled(
     # ancestors only (sample's own, the values no_detection gives there)
     h = M - 1 if tail == 0 else max(M - 1 - tail, 0)  # the levels 0 .. h - 1 before the tail
     if F or h:
-        U = [Uf] if F else []
+        U: list[np.ndarray] = [Uf] if Uf is not None else []
         U += [np.broadcast_to(Us[j][None], (n[j], S, 3)) for j in range(h)]
         z = tab.sample(loc_all.take(slice(0, F + start[h])), anc0, np.concatenate(U))
         Zf = z[:F]
