@@ -168,3 +168,40 @@ def test_a_bad_kernels_value_is_one_line_and_exit_2(monkeypatch, capsys):
     assert main(["simulate", "--steps", "1", "--quiet"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["lmswarm: error: LMSWARM_KERNELS='fast': expected one of auto, numba, numpy"]
+
+
+@needs_numba
+@pytest.mark.parametrize("bits", [4, 8])
+def test_rows_of_equal_outcomes_are_computed_once_to_the_float64_formulas(bits, monkeypatch):
+    """A weight row is p(r | the outcomes drawn on its path): the kernel computes each class of
+    equal rows once. With earlier agents' poses out of everyone's reach (every drawn outcome
+    there a no detection) the root has one class for its 16 rows; the information stays
+    within the float64 formulas' bound, and the classes are those of the drawn outcomes."""
+    sc, model, (X, W, fixed, keys, poses, S) = _case(bits, 1, 3, 0)
+    far = np.array([[5000.0, 5000.0, 0.0], [-5000.0, 5000.0, 1.0], [5000.0, -5000.0, 2.0]])
+    args = (X, W, np.concatenate([far, fixed]), keys, poses, S)
+    seen = []
+
+    def recording(*a):
+        out = kernel(*a)
+        seen.append((a[3], out))  # Zf and the kernel's classes
+        return out
+
+    kernel = information._rb_marginals
+    monkeypatch.setattr(information, "_rb_marginals", recording)
+    compiled, state = _run(model, args, "numba", monkeypatch, 0)
+    monkeypatch.setattr(information, "_rb_marginals", kernel)
+    monkeypatch.setattr(information, "_normalize_rows", _normalize_rows64)
+    ref, ref_state = _run(_float64_model(sc), args, "numpy", monkeypatch, 0)
+    assert state == ref_state
+    err = np.abs(compiled - ref) / np.maximum(np.abs(ref), 1.0)
+    assert err.max() <= 1e-12, err.max()
+    ((Zf, (*_, nw, _side, _roff, wcls, woff, nrow)),) = seen
+    root = Zf.T  # the root's rows: the fixed poses' outcomes, sample by sample
+    n_root = len({tuple(r) for r in root})
+    assert nw[0] == n_root < nrow[0]  # fewer classes than rows
+    for s in range(nrow[0]):  # rows with equal outcomes share a class, others do not
+        for t in range(nrow[0]):
+            same = bool(np.array_equal(root[s], root[t]))
+            assert (wcls[woff[0] + s] == wcls[woff[0] + t]) == same
+    assert nw.sum() < nrow.sum()
