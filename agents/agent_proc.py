@@ -93,7 +93,9 @@ class AgentProcess:
         radio: zenoh.Session | None = None,
         wire: WireCounter | None = None,
         multicast: bool = False,
+        lease_s: float = 1.0,
     ):
+        self.lease_s = lease_s  # the control plane's Zenoh lease
         self.s, self.sc, self.id, self.swarm, self.key = session, sc, agent_id, swarm, key
         # the radio plane (Psi packets and their catch-up) on a session of its own, or on the
         # control plane's (the harness: ticks, seeker, reports, liveliness)
@@ -416,7 +418,8 @@ class AgentProcess:
 
     # -- main loop -----------------------------------------------------------------------------
     def run(self, connect_timeout: float = 10.0, endpoints: Sequence[str] = ()) -> int:
-        self.grace_s = max(connect_timeout, WORLD_GRACE_S)
+        # the world's token may go for a lease and more on a slow link before it is back
+        self.grace_s = max(connect_timeout, WORLD_GRACE_S, 3 * self.lease_s)
         self._wait_world(connect_timeout, endpoints)
         self._join(connect_timeout)
         pending: P.Tick | None = None
@@ -745,10 +748,12 @@ def main(
     radio_conf: zenoh.Config | None = None,
     wire: WireCounter | None = None,
     radio_multicast: bool = False,
+    lease_s: float = 1.0,
 ) -> int:
     """Run agent ``agent_id`` to the world's stop tick; returns the exit code. ``radio_conf``
     opens the radio plane's session of its own (else it shares ``conf``'s); with
-    ``radio_multicast`` it is a UDP multicast group (nothing but subscribers declared on it)."""
+    ``radio_multicast`` it is a UDP multicast group (nothing but subscribers declared on it).
+    ``lease_s``: the control plane's Zenoh lease (``conf`` has it), for the waits it bounds."""
     name = f"lmswarm agent {agent_id}"
     linger.for_this_process()  # no TCP link's close may block Zenoh's RX threads
     try:
@@ -778,6 +783,7 @@ def main(
             radio=radio,
             wire=wire,
             multicast=radio_multicast,
+            lease_s=lease_s,
         )
         try:
             return proc.run(connect_timeout, endpoints)

@@ -262,12 +262,14 @@ def run_swarm(
     radio: str = "shared",
     view: tuple[str, int] | None = None,
     scenario_toml: str = "",
+    lease_s: float = 1.0,
 ) -> int:
     """Spawn and supervise the world and agents; returns the exit code. ``key`` None runs
     unauthenticated (the children get ``--insecure``). ``hardened`` wires them over TLS with
     the certificates in ``tls_dir``, or fresh ones of a per-run CA (:func:`hardened_dir`).
     ``view`` (host, port) serves the run live to Foxglove from a watch child on the
-    scenario ``scenario_toml``, stopped with the others."""
+    scenario ``scenario_toml``, stopped with the others. ``lease_s``: the control plane's
+    Zenoh lease of the world and every agent (``--lease``)."""
     wiring = loopback(n_agents, "tls" if hardened else "tcp", radio)
     if hardened and tls_dir is None:
         try:
@@ -312,6 +314,7 @@ def run_swarm(
                 hardened=hardened,
                 tls_dir=tls_dir if hardened else None,
                 mcap=mcap,  # the world records the run live (agents/mcap_sink.py)
+                lease=lease_s,
             ),
         )
         for i in range(n_agents):
@@ -325,6 +328,7 @@ def run_swarm(
                     insecure=insecure,
                     hardened=hardened,
                     tls_dir=tls_dir if hardened else None,
+                    lease=lease_s,
                 ),
             )
         reported: set[str] = set()

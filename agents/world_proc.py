@@ -35,17 +35,22 @@ DROP = zenoh.CongestionControl.DROP  # the world's ticks never wait on a link
 FIRST_TICK_TIMEOUT_S = 30.0  # the barrier timeout before any tick was timed
 TIMEOUT_FLOOR_S = 2.0  # the derived barrier timeout is never shorter
 TIMEOUT_FACTOR = 10.0  # ... and is this many median tick durations
+LEASE_FACTOR = 2.0  # ... and never shorter than this many control-plane leases (--lease)
 REPUBLISH_S = 0.5  # with no agent present, the tick is published again this often
 
 
-def barrier_timeout(durations: list[float], fixed: float | None) -> float:
+def barrier_timeout(durations: list[float], fixed: float | None, lease_s: float = 1.0) -> float:
     """Seconds the barrier waits for the reports of a tick: ``fixed`` if given, else
-    max(TIMEOUT_FLOOR_S, TIMEOUT_FACTOR x the median of the last 20 tick durations)."""
+    max(floor, TIMEOUT_FACTOR x the median of the last 20 tick durations), the floor
+    max(TIMEOUT_FLOOR_S, LEASE_FACTOR x the control plane's lease): a link on which a peer may
+    be silent for a lease without being gone may hold a report back as long (30 s, or the
+    floor if longer, before any tick was timed)."""
     if fixed is not None:
         return fixed
+    floor = max(TIMEOUT_FLOOR_S, LEASE_FACTOR * lease_s)
     if not durations:
-        return FIRST_TICK_TIMEOUT_S
-    return max(TIMEOUT_FLOOR_S, TIMEOUT_FACTOR * float(np.median(durations[-20:])))
+        return max(FIRST_TICK_TIMEOUT_S, floor)
+    return max(floor, TIMEOUT_FACTOR * float(np.median(durations[-20:])))
 
 
 class WorldProcess:
@@ -146,10 +151,11 @@ class WorldProcess:
         tick_timeout: float | None = None,
         progress: Callable[[int, int], None] | None = None,
         sink=None,
+        lease_s: float = 1.0,
     ) -> RunResult:
         """Run the mission; returns its result whatever happens (``status``, ``reason``).
         ``sink.tick(run)`` is called at the end of every tick (agents/mcap_sink.py)."""
-        run = _Run(self, pace, period, tick_timeout, absent_s=wait_s)
+        run = _Run(self, pace, period, tick_timeout, absent_s=wait_s, lease_s=lease_s)
         run.sink = sink
         try:
             run.wait_for_agents(wait_s)
@@ -189,6 +195,7 @@ def run_world(
     period: float = 1.0,
     wait_s: float = 30.0,
     tick_timeout: float | None = None,
+    lease_s: float = 1.0,
     progress: Callable[[int, int], None] | None = None,
     sink_of: Callable[[WorldProcess], object] | None = None,
 ) -> tuple[RunResult, object]:
@@ -202,7 +209,15 @@ def run_world(
             w = WorldProcess(session, sc, seed, n, swarm, key, wire=wire)
             sink = sink_of(w) if sink_of is not None else None
             try:
-                res = w.run(pace, period, wait_s, tick_timeout, progress=progress, sink=sink)
+                res = w.run(
+                    pace,
+                    period,
+                    wait_s,
+                    tick_timeout,
+                    progress=progress,
+                    sink=sink,
+                    lease_s=lease_s,
+                )
             finally:
                 w.close()
     except zenoh.ZError as e:
@@ -224,10 +239,12 @@ class _Run:
         period: float,
         tick_timeout: float | None,
         absent_s: float = 30.0,
+        lease_s: float = 1.0,
     ):
         sc, n = w.sc, w.n
         self.w, self.pace, self.period, self.fixed_timeout = w, pace, period, tick_timeout
         self.absent_s = absent_s  # how long the world waits with no agent present
+        self.lease_s = lease_s  # the control plane's Zenoh lease (the barrier's floor)
         self.K = sc.scenario.n_steps
         self.rec = Recorder.of(sc, n, timeline=True)
         self.t0 = time.perf_counter()
@@ -437,7 +454,7 @@ class _Run:
         the barrier timeout: then the missing ones are silent (cut off: recorded) and the
         present ones go on. With no agent present the world never races ahead: it waits
         (:meth:`_wait_present`)."""
-        end = t_tick + barrier_timeout(self.durations, self.fixed_timeout)
+        end = t_tick + barrier_timeout(self.durations, self.fixed_timeout, self.lease_s)
         while True:
             waited = (self.alive & self.order) - self.silent
             if not waited:

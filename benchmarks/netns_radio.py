@@ -234,11 +234,12 @@ def run_swarm(
     timeout: float = 240.0,
     world_opts: tuple[str, ...] = (),
     keep: Path | None = None,
+    logs: Path | None = None,
 ) -> dict:
     """Run the world and ``n`` agents across ``sides``, applying ``faults``; returns the
     world's summary.json with ``exit``, ``stderr`` (the world's), ``fault_log`` (when each
     fault went and came back: tick and time) and ``link`` (side B's kernel counters on each
-    plane's veth over the run)."""
+    plane's veth over the run). ``logs``: a folder for each agent's stderr (else dropped)."""
     with tempfile.TemporaryDirectory(prefix="netns_radio_") as tmp:
         tmp_p = Path(tmp)
         kf, out, tick_log = tmp_p / "swarm.key", tmp_p / "out", tmp_p / "ticks"
@@ -254,10 +255,14 @@ def run_swarm(
             )
             reader = threading.Thread(target=lambda: err.append(procs[0].stderr.read()))
             reader.start()
-            for c in cmds[1:]:
-                procs.append(
-                    subprocess.Popen(c, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-                )
+            for i, c in enumerate(cmds[1:]):
+                with contextlib.ExitStack() as files:
+                    log_f = (
+                        files.enter_context((logs / f"agent{i}.log").open("w"))
+                        if logs is not None
+                        else subprocess.DEVNULL
+                    )
+                    procs.append(subprocess.Popen(c, stdout=subprocess.DEVNULL, stderr=log_f))
             end = time.monotonic() + timeout
             pending = sorted(faults, key=lambda f: f.at)
             while procs[0].poll() is None:
@@ -313,8 +318,10 @@ ROWS = {
     "down5": dict(split=False, faults=(Fault(25, 5.0),)),
     "down3": dict(split=False, faults=(Fault(42, 3.0),)),
     "down10": dict(split=False, faults=(Fault(34, 10.0),)),
-    "tbf20k": dict(split=False, tbf=("20kbit", "50ms")),
-    "tbf20k-500ms": dict(split=False, tbf=("20kbit", "500ms")),
+    # both planes on one 20 kbit/s link: a 5 s control lease (a 1 s lease expired when tbf's
+    # queue dropped keep-alives in a burst: agents 2 and 3 were lost before the start)
+    "tbf20k": dict(split=False, tbf=("20kbit", "50ms"), lease=5.0),
+    "tbf20k-500ms": dict(split=False, tbf=("20kbit", "500ms"), lease=5.0),
     "tbf200k": dict(split=False, tbf=("200kbit", "50ms")),
     # the radio plane on its own link
     "radio-down5": dict(split=True, faults=(Fault(25, 5.0, "radio"),)),
@@ -329,6 +336,8 @@ ROWS = {
 def row(name: str, n: int = 4, steps: int = 100, seed: int = 0) -> dict:
     spec = ROWS[name]
     args = ["--agents", str(n), "--steps", str(steps), "--seed", str(seed)]
+    if "lease" in spec:  # the world's and the agents' control plane lease
+        args += ["--lease", str(spec["lease"])]
     with Sides(split=spec["split"]) as sides:
         if "tbf" in spec:
             sides.tbf("radio", *spec["tbf"])

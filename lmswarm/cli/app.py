@@ -23,6 +23,8 @@ from lmswarm.cli.flags import argv as scenario_argv  # noqa: E402
 from lmswarm.cli.flags import scenario_from_args as build_scenario  # noqa: E402
 from lmswarm.config import METHODS, ConfigError, Scenario, load_scenario  # noqa: E402
 
+LEASE_DEFAULT_S, LEASE_MIN_S, LEASE_MAX_S = 1.0, 0.1, 600.0  # --lease, seconds
+
 
 def _scenario_args(p: argparse.ArgumentParser) -> None:
     add_scenario_flags(p)
@@ -246,6 +248,11 @@ def _check_runtime_args(a: argparse.Namespace) -> None:
         if not math.isfinite(v) or v < lo or (strict and v == lo):
             flag = "--" + name.replace("_", "-")
             raise ConfigError(f"{flag} must be a finite number {'>' if strict else '>='} {lo:g}")
+    lease = getattr(a, "lease", None)
+    if lease is not None and not (math.isfinite(lease) and LEASE_MIN_S <= lease <= LEASE_MAX_S):
+        raise ConfigError(
+            f"--lease must be a number of seconds in [{LEASE_MIN_S:g}, {LEASE_MAX_S:g}]"
+        )
 
 
 def _check_key_args(a: argparse.Namespace) -> None:
@@ -306,11 +313,18 @@ def _first(e: BaseException) -> str:
     return str(e).split(" at /")[0].strip()
 
 
+def _lease_ms(a: argparse.Namespace) -> int:
+    """The control plane's Zenoh lease (``--lease``, checked by _check_runtime_args), ms."""
+    return round(1000 * getattr(a, "lease", 1.0))
+
+
 def _zconf(a: argparse.Namespace, autoconnect: bool = False):
     from agents.zconf import make_config
 
     try:
-        return make_config(a.listen, a.connect, a.zenoh_config, autoconnect=autoconnect)
+        return make_config(
+            a.listen, a.connect, a.zenoh_config, lease_ms=_lease_ms(a), autoconnect=autoconnect
+        )
     except Exception as e:  # zenoh reports bad endpoints or files as plain exceptions
         raise ConfigError(f"zenoh configuration: {_first(e)}") from None
 
@@ -393,6 +407,7 @@ def cmd_world(a: argparse.Namespace) -> int:
             period=a.period,
             wait_s=a.wait,
             tick_timeout=a.tick_timeout,
+            lease_s=a.lease,
             progress=progress,
             sink_of=lambda w: world_sink(a.mcap, sc, w.world, n),  # --mcap: live, or None
         )
@@ -460,6 +475,7 @@ def cmd_agent(a: argparse.Namespace) -> int:
         radio_conf,
         wire,
         any(is_multicast(e) for e in [*a.radio_listen, *a.radio_connect]),
+        a.lease,
     )
 
 
@@ -493,9 +509,8 @@ def _radio(a: argparse.Namespace, role: str, n: int, key: bytes | None):
         except ValueError as e:
             raise ConfigError(str(e)) from None
     try:
-        conf = make_config(
-            a.radio_listen, a.radio_connect, lease_ms=RADIO_LEASE_MS, autoconnect=False
-        )
+        lease = max(RADIO_LEASE_MS, _lease_ms(a))  # never shorter than the control plane's
+        conf = make_config(a.radio_listen, a.radio_connect, lease_ms=lease, autoconnect=False)
     except Exception as e:  # zenoh reports bad endpoints as plain exceptions
         raise ConfigError(f"radio plane: {_first(e)}") from None
     if kind == "tls":
@@ -582,6 +597,7 @@ def cmd_swarm(a: argparse.Namespace) -> int:
         a.radio,
         view,
         _view_scenario(sc) if view else "",
+        a.lease,
     )
 
 
@@ -750,6 +766,15 @@ def make_parser() -> argparse.ArgumentParser:
     ):
         p = sub.add_parser(name, help=helptext)
         _scenario_args(p)
+        p.add_argument(
+            "--lease",
+            type=float,
+            default=LEASE_DEFAULT_S,
+            metavar="S",
+            help="the control plane's Zenoh lease: a peer silent for S seconds is gone (default "
+            "1; raise it on a slow or lossy link, e.g. 5 on a shared 20 kbit/s link: "
+            "docs/radio.md)",
+        )
         if name != "agent":
             p.add_argument(
                 "--pace",
