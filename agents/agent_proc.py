@@ -56,6 +56,7 @@ STALE_TICKS = 8  # Psi packets more than this many ticks before the world's are 
 FUTURE_TICKS = 2  # ... and more than this many after it
 SEEKER_TIMEOUT_S = 2.0  # a tick's measurement not answered by then is missed (counted)
 CATCHUP_REPLY_S = 5.0  # how long one catch-up query accepts replies
+CLOUD_RESEND_S = 0.2  # a Cloud piece not acknowledged is sent again at most this often
 # a partition cuts this agent off from the world: its token goes and comes back when the link
 # heals, so the agent waits this long (or --connect-timeout if longer) before it gives up
 WORLD_GRACE_S = 30.0
@@ -95,7 +96,6 @@ class AgentProcess:
         multicast: bool = False,
         lease_s: float = 1.0,
     ):
-        self.lease_s = lease_s  # the control plane's Zenoh lease
         self.s, self.sc, self.id, self.swarm, self.key = session, sc, agent_id, swarm, key
         # the radio plane (Psi packets and their catch-up) on a session of its own, or on the
         # control plane's (the harness: ticks, seeker, reports, liveliness)
@@ -107,7 +107,7 @@ class AgentProcess:
         # (so no token or queryable is declared on it either)
         self.multicast = self.split and multicast
         self.h = session if self.multicast else self.r
-        self.wire = wire
+        self.wire, self.lease_s = wire, lease_s  # lease_s: the control plane's Zenoh lease
         # what this agent puts on each plane, as the application counts it: messages, bytes
         self.sent_app = {p: [0, 0] for p in ("radio", "control")}
         self.psi_bytes = 0
@@ -148,6 +148,7 @@ class AgentProcess:
         self.world_gone_at: float | None = None  # when the world's token went (it may return)
         self.grace_s = 10.0  # how long the world may be gone before this agent gives up
         self.t0 = time.monotonic()
+        self._final(None, [])
         # Psi on the air: dropped on congestion, sent at once (no batching), and on a radio
         # plane of its own best effort (Zenoh may then use a best-effort link such as UDP);
         # on the shared session with the QoS it always had (reliable), so that mode is as before
@@ -379,6 +380,12 @@ class AgentProcess:
         if kind == "asked":
             self._asked(ke)
             return None
+        if kind == "got":
+            self._got(data)
+            return None
+        if kind == "cloud_end":
+            self.cloud_asking = False
+            return None
         return self._read_tick(ke, data)
 
     def _latest(self, tick: P.Tick) -> P.Tick:
@@ -433,6 +440,7 @@ class AgentProcess:
                 )
             if pending is None:
                 self._ask_gaps()
+                self._send_cloud()
                 try:
                     item = self.inbox.get(timeout=0.1)
                 except queue.Empty:
@@ -596,9 +604,17 @@ class AgentProcess:
             cov=tuple(float(v) for v in np.ravel(cov)),
             links=tuple(self.net.totals().items()),
             counters=tuple((name, int(v)) for name, v in counters.items()),
-            particles=b"" if X is None else np.asarray(X, np.float64).tobytes(),
-            weights=b"" if W is None else np.asarray(W, np.float64).tobytes(),
+            # the final cloud follows in Cloud pieces, each acknowledged (:meth:`_send_cloud`)
         )
+        if k == K:
+            cloud = (
+                []
+                if X is None
+                else P.cloud_pieces(
+                    np.asarray(X, np.float64).tobytes(), np.asarray(W, np.float64).tobytes()
+                )
+            )
+            self._final(rep, cloud)
         self._put_control(rep)
 
     def _put_control(self, m) -> None:
@@ -624,6 +640,64 @@ class AgentProcess:
                 for name, v in c.items():
                     out[f"wire_{plane}_{name}"] = v
         return out
+
+    # -- the final belief: Cloud pieces, stop-and-wait ----------------------------------------
+    def _final(self, report: P.Report | None, cloud: list[tuple[bytes, bytes]]) -> None:
+        """The final Report (None before it) and its cloud's pieces, sent after it, each a
+        query on seeker/<id> that the world answers with Got (stop-and-wait)."""
+        self.final_report, self.cloud = report, cloud
+        self.cloud_next = 0  # the piece to send (len(cloud): all acknowledged)
+        self.cloud_asking = False  # a piece's query is out
+        self.cloud_sent_at = 0.0
+
+    def _cloud_wait_s(self) -> float:
+        """How long one piece's query waits for the world's Got: a slow link may hold a
+        message back for up to a lease without being dead."""
+        return max(SEEKER_TIMEOUT_S, 2 * self.lease_s)
+
+    def _send_cloud(self) -> None:
+        """Send the next piece of the final cloud if none is out (a piece whose query ended
+        without a Got is sent again, at most every CLOUD_RESEND_S)."""
+        if self.final_report is None or self.cloud_asking or self.cloud_next >= len(self.cloud):
+            return
+        now = time.monotonic()
+        if now - self.cloud_sent_at < CLOUD_RESEND_S:
+            return
+        j = self.cloud_next
+        X, W = self.cloud[j]
+        ke = P.key(self.swarm, "seeker", self.id)
+        payload = self.seal.seal(ke, P.Cloud(self.id, j, len(self.cloud), X, W))
+
+        def on_reply(reply: zenoh.Reply) -> None:  # a Zenoh thread: hand over, never raise
+            if reply.ok is not None:
+                self.inbox.put(("got", 0.0, ke, reply.ok.payload.to_bytes()))
+
+        self.cloud_asking, self.cloud_sent_at = True, now
+        self._count("control", len(payload))
+        self.s.get(
+            ke,
+            zenoh.handlers.Callback(on_reply, lambda: self.inbox.put(("cloud_end", 0.0, ke, b""))),
+            payload=payload,
+            timeout=self._cloud_wait_s(),
+        )
+
+    def _got(self, data: bytes) -> None:
+        """The world's Got: the piece is in (the next goes when this query ends); if the world
+        has no final Report of this agent, it is sent again."""
+        ke = P.key(self.swarm, "seeker", self.id)
+        try:
+            m = self.seal.open(ke, data, (P.Got,))
+        except P.MessageError:
+            self.drops.add("seeker")
+            return
+        if m.i != self.id:
+            self.drops.add("seeker")
+            return
+        if m.piece == self.cloud_next:
+            self.cloud_next += 1
+            self.cloud_sent_at = 0.0  # the next piece goes at once
+        if not m.report and self.final_report is not None:
+            self._put_control(self.final_report)
 
     def _back(self, k: int) -> None:
         """Tell the world, authenticated, that this agent is up and saw tick k without itself

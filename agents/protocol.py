@@ -352,8 +352,76 @@ class Catchup(Message):
     SCHEMA: ClassVar[tuple] = (_AGENT, _TICK, _TICK)
 
 
+# particles per Cloud piece: 32 x (24 + 8) B = 1 KB of cloud, about 1.1 KB on the wire; on a
+# 20 kbit/s link with a 4 kB tbf bucket, two agents' pieces in flight fit in the bucket
+CLOUD_PIECE = 32
+MAX_PIECES = 1 << 16  # 2M particles: more than filter.particles allows
+
+
+@dataclass(frozen=True, slots=True)
+class Cloud(Message):
+    """Agent ``i``'s final belief, piece ``piece`` of ``pieces``: the particles
+    ``piece * CLOUD_PIECE`` onwards (at most CLOUD_PIECE) as float64 bytes of X (n, 3) and W
+    (n,). Sent after the final Report (which no longer carries the cloud) as a query on
+    ``seeker/<i>``, one piece at a time, the next once the world's :class:`Got` acknowledges
+    the last: a slow link carries at most one piece of each agent at a time (a whole cloud in
+    one Report held everything behind it on a 20 kbit/s link until the lease expired)."""
+
+    i: int
+    piece: int
+    pieces: int
+    particles: bytes
+    weights: bytes
+
+    KIND: ClassVar[int] = 11
+    SCHEMA: ClassVar[tuple] = (
+        _AGENT,
+        _uint(MAX_PIECES - 1),
+        _uint(MAX_PIECES),
+        _blob(24, 24 * CLOUD_PIECE),
+        _blob(8, 8 * CLOUD_PIECE),
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class Got(Message):
+    """The world's answer to a Cloud piece: piece ``piece`` of agent ``i`` is in; ``report``
+    says whether the world has the agent's final Report (False: the agent sends it again,
+    e.g. after a link that dropped it came back)."""
+
+    i: int
+    piece: int
+    report: bool
+
+    KIND: ClassVar[int] = 12
+    SCHEMA: ClassVar[tuple] = (_AGENT, _uint(MAX_PIECES - 1), _bool)
+
+
+def cloud_pieces(X: bytes, W: bytes) -> list[tuple[bytes, bytes]]:
+    """The final cloud's float64 bytes X (N, 3) and W (N,) cut into Cloud pieces (in order)."""
+    n = len(W) // 8
+    return [
+        (X[24 * a : 24 * min(a + CLOUD_PIECE, n)], W[8 * a : 8 * min(a + CLOUD_PIECE, n)])
+        for a in range(0, n, CLOUD_PIECE)
+    ]
+
+
 KINDS: dict[int, type[Message]] = {
-    m.KIND: m for m in (Tick, Hello, Report, Join, Welcome, Measure, Reading, Catchup, Back, Exited)
+    m.KIND: m
+    for m in (
+        Tick,
+        Hello,
+        Report,
+        Join,
+        Welcome,
+        Measure,
+        Reading,
+        Catchup,
+        Back,
+        Exited,
+        Cloud,
+        Got,
+    )
 }
 
 

@@ -72,6 +72,7 @@ class WorldProcess:
         self.seal = P.Sealer(key, self.nonce)
         self.events: queue.Queue = queue.Queue()
         self.served = 0
+        self.final_reports: set[int] = set()  # agents whose final Report is in (Zenoh threads read)
         self.drops = P.Drops()  # malformed or forged messages by key, counted on Zenoh threads
         self.q = session.declare_queryable(P.key(swarm, "seeker", "*"), self._on_query)
         self.subs = [
@@ -107,7 +108,7 @@ class WorldProcess:
             self.drops.add("seeker")
             return
         try:
-            m = self.seal.open(ke, data, (P.Measure,))
+            m = self.seal.open(ke, data, (P.Measure, P.Cloud))
         except P.MessageError:
             try:  # a Join is sealed without a nonce: the agent does not know it yet
                 m = self.seal.open(ke, data, (P.Join,), nonce=b"")
@@ -117,6 +118,13 @@ class WorldProcess:
         if isinstance(m, P.Join):
             welcome = self.seal.seal(ke, P.Welcome(m.challenge, self.nonce), nonce=b"")
             query.reply(ke, welcome)
+            return
+        if isinstance(m, P.Cloud):  # a piece of agent i's final belief: acknowledged
+            if m.i != i:
+                self.drops.add("seeker")
+                return
+            self.events.put(("cloud", ke, m))
+            query.reply(ke, self.seal.seal(ke, P.Got(i, m.piece, i in self.final_reports)))
             return
         if m.k > self.sc.scenario.n_steps:
             self.drops.add("seeker")
@@ -160,6 +168,7 @@ class WorldProcess:
         try:
             run.wait_for_agents(wait_s)
             run.ticks(progress)
+            run._wait_clouds()
         except _Abort as e:
             run.status, run.reason = "aborted", str(e)
         except KeyboardInterrupt:
@@ -273,6 +282,13 @@ class _Run:
         self.reported: set[int] = set()
         self.status, self.reason = "completed", ""
         self.sink = None  # a live recording of every tick (agents/mcap_sink.py), or None
+        # the final beliefs, in Cloud pieces after the final Reports: {i: {piece: Cloud}},
+        # the agents whose cloud is whole, pieces received (duplicates included), and the
+        # wait for them at the end: {"for", "waited_s", "missing"}
+        self.clouds: dict[int, dict[int, P.Cloud]] = {}
+        self.beliefs: set[int] = set()
+        self.cloud_pieces = 0
+        self.cloud_wait: dict = {}
         s0 = w.world.initial_states()
         self.positions = {i: (float(s0[i, 0]), float(s0[i, 1])) for i in range(n)}
 
@@ -315,6 +331,8 @@ class _Run:
                     print(f"lmswarm world: agent {val} lost at tick {self.k}", file=sys.stderr)
         elif kind == "exit":
             self._exited(ke, val)
+        elif kind == "cloud":
+            self._cloud(val)
         else:
             self._report(ke, val)
 
@@ -370,19 +388,72 @@ class _Run:
         rec.timeline[k, i] = m.timing
         if k < self.K:
             rec.planned(k, i, m.plan, m.decision_s)
-        elif m.particles:
+        else:
+            w.final_reports.add(i)
             N = rec.particles.shape[1]
-            if len(m.particles) == N * 24 and len(m.weights) == N * 8:
-                rec.belief(
+            if m.particles and len(m.particles) == N * 24 and len(m.weights) == N * 8:
+                rec.belief(  # a whole cloud in the Report (agents before Cloud pieces)
                     i,
                     np.frombuffer(m.particles, np.float64).reshape(N, 3),
                     np.frombuffer(m.weights, np.float64),
                 )
+                self.beliefs.add(i)
         rec.counted(i, dict(m.counters))
         self.links[i] = dict(m.links)
         self.positions[i] = (m.state[0], m.state[1])
         if k == self.k:
             self.reported.add(i)
+
+    def _cloud(self, m: P.Cloud) -> None:
+        """A piece of agent m.i's final cloud (authenticated by the world's queryable): kept
+        if it fits this run's cloud size; the whole cloud is recorded once every piece is in."""
+        self.cloud_pieces += 1
+        N = self.rec.particles.shape[1]
+        pieces = -(-N // P.CLOUD_PIECE)
+        n = min(P.CLOUD_PIECE, N - m.piece * P.CLOUD_PIECE)
+        ok = m.pieces == pieces and m.piece < pieces
+        if not ok or len(m.particles) != 24 * n or len(m.weights) != 8 * n:
+            self.w.drops.add("cloud")
+            return
+        if m.i in self.beliefs:
+            return
+        got = self.clouds.setdefault(m.i, {})
+        got[m.piece] = m
+        if len(got) == pieces:
+            parts = [got[j] for j in range(pieces)]
+            X = np.frombuffer(b"".join(c.particles for c in parts), np.float64).reshape(N, 3)
+            W = np.frombuffer(b"".join(c.weights for c in parts), np.float64)
+            self.rec.belief(m.i, X, W)
+            self.beliefs.add(m.i)
+            del self.clouds[m.i]
+
+    def _wait_clouds(self) -> None:
+        """After the last tick: the final clouds of the agents whose final Report is in,
+        waited for while pieces keep coming (each agent sends one at a time), until none came
+        for the barrier timeout (derived from the tick and the lease, as the barrier's). Who
+        never sent a whole cloud is recorded (``cloud_wait``)."""
+        if self.rec.particles.shape[1] <= 1:  # a Gaussian belief keeps no cloud
+            return
+        t0 = last = time.monotonic()
+        idle = barrier_timeout(self.durations, self.fixed_timeout, self.lease_s)
+        seen = self.cloud_pieces
+        while True:
+            want = self.w.final_reports - self.beliefs - set(self.exited)
+            now = time.monotonic()
+            if not want or now - last > idle:
+                break
+            if self.cloud_pieces != seen:
+                seen, last = self.cloud_pieces, now
+            self._next_event(0.1)
+        self.cloud_wait = {"waited_s": round(time.monotonic() - t0, 2)}
+        self.cloud_wait["missing"] = sorted(want)
+        if want:
+            print(
+                f"lmswarm world: no whole final cloud from agents {sorted(want)} within "
+                f"{idle:.1f} s of their last piece; their final estimates are in, their "
+                "particles are not",
+                file=sys.stderr,
+            )
 
     def _heard(self, i: int, m: P.Hello | P.Report | P.Back) -> None:
         """An authentic message of agent i: it is not silent any more; a Back (or a Hello
@@ -625,6 +696,21 @@ class _Run:
         finished = np.isfinite(self.rec.est[-1]).all(axis=-1)
         if status == "completed" and not finished.any():
             status, reason = "aborted", "no agent finished the run (none reported the last tick)"
+        # agents in the run to its end (not exited) whose final Report never came, and
+        # finishers whose final cloud never came whole: said in the reason, never a silent
+        # "completed" with missing finishers
+        unfinished = [i for i in range(w.n) if not finished[i] and i not in self.exited]
+        no_cloud = self.cloud_wait.get("missing", [])
+        if status == "completed" and (unfinished or no_cloud):
+            why = []
+            if unfinished:
+                why.append(
+                    f"no final report from agents {unfinished}: the metrics are over "
+                    f"{[int(i) for i in np.flatnonzero(finished)]} only"
+                )
+            if no_cloud:
+                why.append(f"no whole final cloud (particles) from agents {no_cloud}")
+            reason = "; ".join(why)
         counters = {
             "links": links,
             "planes": self._planes(),
@@ -633,6 +719,9 @@ class _Run:
             "rejoined_agents": {str(i): v for i, v in self.rejoined.items()},
             "exited_agents": {str(i): v for i, v in sorted(self.exited.items())},
             "last_tick_wait": self.last_wait,
+            "unfinished_agents": unfinished,
+            "cloud_wait": self.cloud_wait,
+            "cloud_pieces": self.cloud_pieces,
             "silent_ticks": self.silent_ticks,
             "late_ticks": self.late_ticks,
             "token_hints": self.hints,
@@ -694,6 +783,16 @@ def format_run_counters(s: dict) -> str | None:
         out.append(
             "exited agents (the launcher's word, not waited for): "
             + ", ".join(f"{i} at tick {e['tick']} (code {e['code']})" for i, e in ex.items())
+        )
+    cw = s.get("cloud_wait") or {}
+    if cw.get("missing"):
+        out.append(
+            f"no whole final cloud from agents {cw['missing']} (waited {cw['waited_s']:.1f} s): "
+            "their final estimates are in the metrics, their particles are not in result.npz"
+        )
+    if s.get("unfinished_agents"):
+        out.append(
+            f"no final report from agents {s['unfinished_agents']}: they are not in the metrics"
         )
     lw = s.get("last_tick_wait")
     if lw and lw.get("ended") == "timeout":

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import itertools
 import json
 import os
 import shutil
@@ -63,6 +64,16 @@ def namespaces_permitted() -> str | None:
     return None
 
 
+_SIDES = itertools.count()
+
+
+def tag_of_this_process() -> str:
+    """The prefix of this process's namespace and veth names (``lmr<pid>x``; each Sides adds
+    a digit): unique among the processes running (a study driver and a test at once never
+    share a name), and at most 15 characters with the veth suffix (Linux's IFNAMSIZ)."""
+    return f"lmr{os.getpid()}x"
+
+
 @dataclass
 class Link:
     """One veth pair between the sides: ``dev`` is its name in both namespaces, ``a`` and
@@ -82,7 +93,7 @@ class Sides:
 
     split: bool = False
     net: int = field(default_factory=lambda: os.getpid() % 200 + 20)
-    tag: str = field(default_factory=lambda: f"lmr{os.getpid() % 100000}")
+    tag: str = field(default_factory=lambda: tag_of_this_process() + str(next(_SIDES) % 10))
     links: dict[str, Link] = field(default_factory=dict)
     made: list[str] = field(default_factory=list)
 
@@ -338,15 +349,20 @@ def row(name: str, n: int = 4, steps: int = 100, seed: int = 0) -> dict:
     args = ["--agents", str(n), "--steps", str(steps), "--seed", str(seed)]
     if "lease" in spec:  # the world's and the agents' control plane lease
         args += ["--lease", str(spec["lease"])]
+    load = [round(os.getloadavg()[0], 2)]
     with Sides(split=spec["split"]) as sides:
         if "tbf" in spec:
             sides.tbf("radio", *spec["tbf"])
         radio = spec.get("radio", "tcp" if spec["split"] else "none")
         s = run_swarm(sides, n, args, radio, spec.get("faults", ()))
+    load.append(round(os.getloadavg()[0], 2))
     keep = ("status", "reason", "exit", "rmse", "finished_agents", "lost_agents")
     keep += ("rejoined_agents", "absent_agents", "wall_s", "planes", "fault_log", "link")
+    keep += ("unfinished_agents", "cloud_wait", "missed_plans")
     out = {"row": name, **{k: s.get(k) for k in keep}, "printed": s["stdout"]}
-    return out | {"tick_ms": tick_ms(s)}
+    finished = s.get("finished_agents", list(range(n)) if s.get("status") == "completed" else [])
+    out["finished"] = finished  # the summary names them only when some did not finish
+    return out | {"tick_ms": tick_ms(s), "load_1min": load}
 
 
 def tick_ms(s: dict) -> dict:

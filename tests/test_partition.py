@@ -10,7 +10,6 @@ particles.
 from __future__ import annotations
 
 import math
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -20,7 +19,14 @@ import pytest
 pytestmark = [pytest.mark.zenoh, pytest.mark.slow]
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
-from netns_radio import Fault, Sides, namespaces_permitted, run_swarm, tick_ms  # noqa: E402
+from netns_radio import (  # noqa: E402
+    Fault,
+    Sides,
+    namespaces_permitted,
+    run_swarm,
+    tag_of_this_process,
+    tick_ms,
+)
 
 N, STEPS = 4, 60
 ARGS = ["--agents", str(N), "--steps", str(STEPS), "--particles", "100", "--seed", "0"]
@@ -33,7 +39,7 @@ def _netns():
         pytest.skip(why)
     yield
     left = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True, check=False)
-    assert f"lmr{os.getpid() % 100000}" not in left.stdout  # this testbed's namespaces deleted
+    assert tag_of_this_process() not in left.stdout  # this testbed's namespaces deleted
 
 
 def _finished(s: dict) -> None:
@@ -102,3 +108,22 @@ def test_a_20_kbit_radio_link_starts_and_finishes(radio):
     _finished(s)
     assert s["link"]["radio"]["tx_bytes"] > 0
     assert s["planes"]["radio"]["app_messages"] > 0
+
+
+def test_both_planes_on_one_20_kbit_link_start_and_every_agent_finishes():
+    """Both planes on one 20 kbit/s tbf link (queue 50 ms) on side B, at a 5 s control lease
+    (`--lease 5`; at 1 s the lease expired when tbf dropped keep-alives in a burst and the
+    swarm never started): it starts, and every agent finishes with its whole final cloud
+    (200 particles, 7 pieces). The cloud in one final Report (7.2 KB from each of agents 2
+    and 3 at once) overflowed tbf's queue, TCP's retransmissions held the keep-alives behind
+    it past the lease, the world closed the links with the rest of the reports, and only
+    agents 0 and 1 finished; it now goes in acknowledged pieces (agents/protocol.Cloud)."""
+    args = ["--agents", str(N), "--steps", "30", "--seed", "0", "--lease", "5"]
+    with Sides() as sides:
+        sides.tbf("control", "20kbit", "50ms")
+        s = run_swarm(sides, N, args, "none")
+    _finished(s)
+    assert s["reason"] == "" and s["unfinished_agents"] == [], s["reason"]
+    assert s["cloud_wait"]["missing"] == [], s["cloud_wait"]
+    assert s["cloud_pieces"] >= N * 7
+    assert s["link"]["control"]["tx_bytes"] > 0  # it crossed the capped link

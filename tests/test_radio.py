@@ -207,3 +207,70 @@ def test_a_killed_agent_is_not_waited_for_when_the_launcher_knows(tmp_path):
     assert s["exited_agents"]["1"]["code"] == 128 + signal.SIGKILL, err
     assert s["last_tick_wait"].get("ended") in (None, "exited"), s["last_tick_wait"]
     assert "exited agents" in err or "exited" in err
+
+
+@pytest.mark.parametrize("command", ["world", "agent", "swarm"])
+@pytest.mark.parametrize("lease", ["0", "nan", "601", "-1"])
+def test_a_bad_lease_is_one_line_and_exit_2(command, lease):
+    argv = [*CLI, command, "--agents", "2", "--lease", lease, "--insecure"]
+    argv += ["--id", "0"] if command == "agent" else []
+    r = subprocess.run(argv, capture_output=True, text=True, timeout=60, check=False)
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.strip().splitlines() == [
+        "lmswarm: error: --lease must be a number of seconds in [0.1, 600]"
+    ]
+
+
+def test_the_barrier_timeout_is_never_shorter_than_two_leases():
+    from agents.world_proc import barrier_timeout
+
+    assert barrier_timeout([0.1] * 5, None) == 2.0  # the floor at the default 1 s lease
+    assert barrier_timeout([0.1] * 5, None, lease_s=5.0) == 10.0
+    assert barrier_timeout([3.0] * 5, None, lease_s=5.0) == 30.0  # 10 median ticks
+    assert barrier_timeout([], None, lease_s=20.0) == 40.0  # before any tick: 30 s or more
+    assert barrier_timeout([3.0], 1.5, lease_s=5.0) == 1.5  # --tick-timeout wins
+
+
+def test_a_final_cloud_in_pieces_is_the_cloud_and_each_piece_is_a_small_message():
+    import numpy as np
+
+    from agents import protocol as P
+
+    rng = np.random.default_rng(0)
+    N = 200
+    X, W = rng.normal(size=(N, 3)), rng.random(N)
+    pieces = P.cloud_pieces(X.tobytes(), W.tobytes())
+    assert len(pieces) == -(-N // P.CLOUD_PIECE) == 7
+    assert b"".join(x for x, _ in pieces) == X.tobytes()
+    assert b"".join(w for _, w in pieces) == W.tobytes()
+    seal = P.Sealer(b"k" * 32, b"n" * 16)
+    ke = "lmswarm/s/seeker/3"
+    sizes = []
+    for j, (x, w) in enumerate(pieces):
+        data = seal.seal(ke, P.Cloud(3, j, len(pieces), x, w))
+        sizes.append(len(data))
+        assert seal.open(ke, data, (P.Cloud,)) == P.Cloud(3, j, len(pieces), x, w)
+    assert max(sizes) <= 1100  # about 1.1 KB: two agents' pieces fit a 4 kB tbf bucket
+    got = seal.seal(ke, P.Got(3, 6, True))
+    assert seal.open(ke, got, (P.Got,)) == P.Got(3, 6, True)
+
+
+def test_a_swarm_at_a_longer_lease_ends_with_every_final_cloud(tmp_path):
+    """--lease reaches the world and the agents (lmswarm swarm passes it on); the final clouds
+    come in pieces (60 particles: 2 per agent), whole, and the result holds them."""
+    import numpy as np
+
+    out = tmp_path / "lease"
+    r = subprocess.run(
+        [*CLI, "swarm", "--agents", "3", *ARGS, "--lease", "3", "--quiet", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert r.returncode == 0, r.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "completed" and s["reason"] == "" and s["unfinished_agents"] == []
+    assert s["cloud_wait"]["missing"] == [] and s["cloud_pieces"] == 3 * 2
+    with np.load(out / "result.npz") as z:
+        assert np.isfinite(z["particles"]).all() and np.allclose(z["weights"].sum(axis=1), 1)

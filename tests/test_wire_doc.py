@@ -310,12 +310,9 @@ def check_reports(reports: list[tuple[str, dict]], ps: list[dict]) -> None:
         assert r["outcome"] == {None: -1, -1: L * L}.get(p["z"], p["z"])
         assert len(r["timing"]) == 6 and len(r["est"]) == 2 and len(r["cov"]) == 4
         assert dict(r["links"])["sent"] >= 0
-    last = reps[-1]
-    X = struct.unpack(f"<{3 * PARTICLES}d", last["particles"])
-    W = struct.unpack(f"<{PARTICLES}d", last["weights"])
-    assert sum(W) == pytest.approx(1.0) and all(w >= 0 for w in W)
-    assert all(inside(X[3 * n], X[3 * n + 1]) and X[3 * n + 2] > 0 for n in range(PARTICLES))
-    assert all(r["particles"] == b"" for r in reps[:-1])
+    # the final cloud goes to the world in Cloud pieces on seeker/<i> (queries, which an
+    # observer's subscriber does not see), not in the final Report
+    assert all(r["particles"] == b"" and r["weights"] == b"" for r in reps)
 
 
 def check_queries(replies, psi, swarm, prefix, nonce) -> None:

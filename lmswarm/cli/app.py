@@ -420,8 +420,7 @@ def cmd_world(a: argparse.Namespace) -> int:
     sink and sink.close(res)
     s = res.summary()
     code = {"completed": 0, "aborted": 1, "interrupted": 130}[res.status]
-    if res.status == "aborted" or (res.status == "interrupted" and not os.environ.get(CHILD)):
-        print(f"lmswarm world: run {res.status}: {res.reason}", file=sys.stderr)
+    _say_status(res.status, res.reason, bool(os.environ.get(CHILD)))
     if a.out:
         written = _write_run(res, sc, Path(a.out), a.plot and res.status == "completed")
     if res.status == "interrupted":
@@ -443,6 +442,15 @@ def cmd_world(a: argparse.Namespace) -> int:
     if a.out:
         print("wrote " + ", ".join(written))
     return code
+
+
+def _say_status(status: str, reason: str, child: bool) -> None:
+    """The world's line on stderr for a run that did not simply complete (an interrupted
+    launcher's child is quiet: the launcher says it)."""
+    if status == "aborted" or (status == "interrupted" and not child):
+        print(f"lmswarm world: run {status}: {reason}", file=sys.stderr)
+    elif status == "completed" and reason:  # completed without some finishers
+        print(f"lmswarm world: run completed, but {reason}", file=sys.stderr)
 
 
 def cmd_agent(a: argparse.Namespace) -> int:
