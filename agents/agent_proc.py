@@ -696,8 +696,8 @@ class AgentProcess:
         if m.piece == self.cloud_next:
             self.cloud_next += 1
             self.cloud_sent_at = 0.0  # the next piece goes at once
-        if not m.report and self.final_report is not None:
-            self._put_control(self.final_report)
+            if not m.report and self.cloud_next == len(self.cloud) and self.final_report:
+                self._put_control(self.final_report)  # lost (the world's Got of the last piece)
 
     def _back(self, k: int) -> None:
         """Tell the world, authenticated, that this agent is up and saw tick k without itself

@@ -137,7 +137,14 @@ class WorldProcess:
         query.reply(ke, self.seal.seal(ke, reading))
 
     def _on_report(self, sample: zenoh.Sample) -> None:
-        self.events.put(("report", str(sample.key_expr), sample.payload.to_bytes()))
+        ke, data = str(sample.key_expr), sample.payload.to_bytes()
+        self.events.put(("report", ke, data))
+        i = P.agent_id_from_key(ke, self.n)
+        if i is not None and i not in self.final_reports:  # for the Got of its Cloud pieces
+            with contextlib.suppress(P.MessageError):  # the main loop counts a bad one
+                m = self.seal.open(ke, data, (P.Report,))
+                if m.i == i and m.k == self.sc.scenario.n_steps:
+                    self.final_reports.add(i)
 
     def _on_exit(self, sample: zenoh.Sample) -> None:
         self.events.put(("exit", str(sample.key_expr), sample.payload.to_bytes()))
@@ -389,7 +396,6 @@ class _Run:
         if k < self.K:
             rec.planned(k, i, m.plan, m.decision_s)
         else:
-            w.final_reports.add(i)
             N = rec.particles.shape[1]
             if m.particles and len(m.particles) == N * 24 and len(m.weights) == N * 8:
                 rec.belief(  # a whole cloud in the Report (agents before Cloud pieces)
