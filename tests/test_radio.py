@@ -274,3 +274,63 @@ def test_a_swarm_at_a_longer_lease_ends_with_every_final_cloud(tmp_path):
     assert s["cloud_wait"]["missing"] == [] and s["cloud_pieces"] == 3 * 2
     with np.load(out / "result.npz") as z:
         assert np.isfinite(z["particles"]).all() and np.allclose(z["weights"].sum(axis=1), 1)
+
+
+class _NoSession:
+    """Enough of a Zenoh session for a WorldProcess whose events a test feeds by hand."""
+
+    def __getattr__(self, name):
+        return lambda *a, **k: _NoSession()
+
+
+def test_a_run_without_an_agents_final_report_or_cloud_says_so():
+    """The world's books at the end: agent 1's final Report never came (not in the metrics),
+    agent 2's came but its cloud never came whole; agent 0 sent both. The run completes with
+    a reason that names them, and the summary lists them; agent 0's cloud is the one sent."""
+    import numpy as np
+
+    from agents import protocol as P
+    from agents.world_proc import WorldProcess, _Run, format_run_counters
+    from lmswarm.config import Scenario
+
+    K, N = 3, 40
+    sc = Scenario().replace(scenario={"agents": 3, "n_steps": K}, filter={"particles": N})
+    w = WorldProcess(_NoSession(), sc, 0, 3, "s", None)
+    run = _Run(w, "barrier", 1.0, None)
+    run.k, run.alive, run.durations = K, {0, 1, 2}, [0.01] * 5
+    rng = np.random.default_rng(1)
+    X, W = rng.normal(size=(N, 3)), np.full(N, 1 / N)
+    for i in (0, 2):
+        rep = P.Report(
+            i=i,
+            k=K,
+            state=(0.0, 0.0, 0.0, 200.0),
+            outcome=-1,
+            plan=(),
+            decision_s=0.0,
+            fuse_s=(0.0, 0.0),
+            timing=(0.0,) * 6,
+            est=(1.0, 2.0),
+            cov=(1.0, 0.0, 0.0, 1.0),
+            links=(),
+            counters=(),
+        )
+        ke = P.key("s", "report", i)
+        w.final_reports.add(i)  # as the report's Zenoh callback does
+        run._report(ke, w.seal.seal(ke, rep))
+    pieces = P.cloud_pieces(X.tobytes(), W.tobytes())
+    for j, (x, wb) in enumerate(pieces):
+        run._cloud(P.Cloud(0, j, len(pieces), x, wb))
+    run._cloud(P.Cloud(2, 0, len(pieces), *pieces[0]))  # agent 2: one piece, never the rest
+    run._wait_clouds()  # gives up on agent 2 after a barrier timeout without a piece (2 s)
+    res = run.result()
+    s = res.summary()
+    assert res.status == "completed"
+    assert res.reason == (
+        "no final report from agents [1]: the metrics are over [0, 2] only; no whole final "
+        "cloud (particles) from agents [2]"
+    )
+    assert s["unfinished_agents"] == [1] and s["cloud_wait"]["missing"] == [2]
+    assert np.array_equal(res.particles[0], X) and np.array_equal(res.weights[0], W)
+    assert np.isnan(res.particles[2]).all()
+    assert "no whole final cloud from agents [2]" in format_run_counters(s)
