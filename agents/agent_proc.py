@@ -6,8 +6,10 @@ first tick. Per tick published by the world: ask the world's seeker for the meas
 s_k, wait (on the wall clock, at most until t + (q + 1) * deadline_s for order position q) for
 the tick's Psi of the agents before it, plan and publish its own Psi, wait for the rest of the
 tick's packets (at most until t + (n + 1) * deadline_s), fuse, fly, and report to the world on
-the instrumentation key. When several ticks are waiting (after a stall, or a realtime period
-shorter than the tick's work) only the newest is handled, the others are counted skipped.
+the instrumentation key; after the last tick's Report, its final cloud goes to the world in
+acknowledged pieces (``Cloud`` queries on ``seeker/<i>``, one at a time). When several ticks
+are waiting (after a stall, or a realtime period shorter than the tick's work) only the newest
+is handled, the others are counted skipped.
 A tick that leaves this agent out of the order (it was dropped) is answered with an
 authenticated Back, which is what puts it back; the first tick it handles after a gap starts
 with a catch-up query to the peers' ``history`` queryables for the packets of the ticks it

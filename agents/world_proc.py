@@ -9,8 +9,11 @@ barrier timeout, derived from the observed tick time unless given), ``realtime``
 dropped from the coordination order from the next tick on; one that comes back is put back
 when it says so in an authenticated Back (its returning token is only a hint: tokens cannot be
 authenticated), and both are recorded with their tick and time; an agent that misses the barrier
-timeout is not waited for again until it reports. Whatever happens the run ends with a
-:class:`RunResult` carrying its status and reason (the caller writes it).
+timeout is not waited for again until it reports. After the last tick the world takes the
+final clouds, in acknowledged pieces (``Cloud`` queries on ``seeker/<i>``, answered ``Got``),
+while they keep coming. Whatever happens the run ends with a :class:`RunResult` carrying its
+status and reason (the caller writes it); a run that completed without some agents' final
+Reports or clouds names them in its reason.
 """
 
 from __future__ import annotations
@@ -291,7 +294,7 @@ class _Run:
         self.sink = None  # a live recording of every tick (agents/mcap_sink.py), or None
         # the final beliefs, in Cloud pieces after the final Reports: {i: {piece: Cloud}},
         # the agents whose cloud is whole, pieces received (duplicates included), and the
-        # wait for them at the end: {"for", "waited_s", "missing"}
+        # wait for them at the end: {"waited_s", "missing"}
         self.clouds: dict[int, dict[int, P.Cloud]] = {}
         self.beliefs: set[int] = set()
         self.cloud_pieces = 0
