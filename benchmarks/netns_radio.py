@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import itertools
 import json
 import os
 import shutil
@@ -63,6 +64,16 @@ def namespaces_permitted() -> str | None:
     return None
 
 
+_SIDES = itertools.count()
+
+
+def tag_of_this_process() -> str:
+    """The prefix of this process's namespace and veth names (``lmr<pid>x``; each Sides adds
+    a digit): unique among the processes running (a study driver and a test at once never
+    share a name), and at most 15 characters with the veth suffix (Linux's IFNAMSIZ)."""
+    return f"lmr{os.getpid()}x"
+
+
 @dataclass
 class Link:
     """One veth pair between the sides: ``dev`` is its name in both namespaces, ``a`` and
@@ -82,7 +93,7 @@ class Sides:
 
     split: bool = False
     net: int = field(default_factory=lambda: os.getpid() % 200 + 20)
-    tag: str = field(default_factory=lambda: f"lmr{os.getpid() % 100000}")
+    tag: str = field(default_factory=lambda: tag_of_this_process() + str(next(_SIDES) % 10))
     links: dict[str, Link] = field(default_factory=dict)
     made: list[str] = field(default_factory=list)
 
@@ -234,11 +245,12 @@ def run_swarm(
     timeout: float = 240.0,
     world_opts: tuple[str, ...] = (),
     keep: Path | None = None,
+    logs: Path | None = None,
 ) -> dict:
     """Run the world and ``n`` agents across ``sides``, applying ``faults``; returns the
     world's summary.json with ``exit``, ``stderr`` (the world's), ``fault_log`` (when each
     fault went and came back: tick and time) and ``link`` (side B's kernel counters on each
-    plane's veth over the run)."""
+    plane's veth over the run). ``logs``: a folder for each agent's stderr (else dropped)."""
     with tempfile.TemporaryDirectory(prefix="netns_radio_") as tmp:
         tmp_p = Path(tmp)
         kf, out, tick_log = tmp_p / "swarm.key", tmp_p / "out", tmp_p / "ticks"
@@ -254,10 +266,14 @@ def run_swarm(
             )
             reader = threading.Thread(target=lambda: err.append(procs[0].stderr.read()))
             reader.start()
-            for c in cmds[1:]:
-                procs.append(
-                    subprocess.Popen(c, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-                )
+            for i, c in enumerate(cmds[1:]):
+                with contextlib.ExitStack() as files:
+                    log_f = (
+                        files.enter_context((logs / f"agent{i}.log").open("w"))
+                        if logs is not None
+                        else subprocess.DEVNULL
+                    )
+                    procs.append(subprocess.Popen(c, stdout=subprocess.DEVNULL, stderr=log_f))
             end = time.monotonic() + timeout
             pending = sorted(faults, key=lambda f: f.at)
             while procs[0].poll() is None:
@@ -313,8 +329,10 @@ ROWS = {
     "down5": dict(split=False, faults=(Fault(25, 5.0),)),
     "down3": dict(split=False, faults=(Fault(42, 3.0),)),
     "down10": dict(split=False, faults=(Fault(34, 10.0),)),
-    "tbf20k": dict(split=False, tbf=("20kbit", "50ms")),
-    "tbf20k-500ms": dict(split=False, tbf=("20kbit", "500ms")),
+    # both planes on one 20 kbit/s link: a 5 s control lease (a 1 s lease expired when tbf's
+    # queue dropped keep-alives in a burst: agents 2 and 3 were lost before the start)
+    "tbf20k": dict(split=False, tbf=("20kbit", "50ms"), lease=5.0),
+    "tbf20k-500ms": dict(split=False, tbf=("20kbit", "500ms"), lease=5.0),
     "tbf200k": dict(split=False, tbf=("200kbit", "50ms")),
     # the radio plane on its own link
     "radio-down5": dict(split=True, faults=(Fault(25, 5.0, "radio"),)),
@@ -329,15 +347,22 @@ ROWS = {
 def row(name: str, n: int = 4, steps: int = 100, seed: int = 0) -> dict:
     spec = ROWS[name]
     args = ["--agents", str(n), "--steps", str(steps), "--seed", str(seed)]
+    if "lease" in spec:  # the world's and the agents' control plane lease
+        args += ["--lease", str(spec["lease"])]
+    load = [round(os.getloadavg()[0], 2)]
     with Sides(split=spec["split"]) as sides:
         if "tbf" in spec:
             sides.tbf("radio", *spec["tbf"])
         radio = spec.get("radio", "tcp" if spec["split"] else "none")
         s = run_swarm(sides, n, args, radio, spec.get("faults", ()))
+    load.append(round(os.getloadavg()[0], 2))
     keep = ("status", "reason", "exit", "rmse", "finished_agents", "lost_agents")
     keep += ("rejoined_agents", "absent_agents", "wall_s", "planes", "fault_log", "link")
+    keep += ("unfinished_agents", "cloud_wait", "missed_plans")
     out = {"row": name, **{k: s.get(k) for k in keep}, "printed": s["stdout"]}
-    return out | {"tick_ms": tick_ms(s)}
+    finished = s.get("finished_agents", list(range(n)) if s.get("status") == "completed" else [])
+    out["finished"] = finished  # the summary names them only when some did not finish
+    return out | {"tick_ms": tick_ms(s), "load_1min": load}
 
 
 def tick_ms(s: dict) -> dict:
