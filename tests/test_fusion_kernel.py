@@ -105,3 +105,34 @@ def test_history_loglik_keeps_and_drops_the_rows_the_numpy_path_does(monkeypatch
     np.testing.assert_array_equal(ok1, l0 >= t)
     np.testing.assert_allclose(ll1[ok1], ll0[ok0], rtol=1e-12)
     assert np.all(ll1[~ok1] >= l1[~ok1] - 1e-9)
+
+
+def test_the_kernels_bearing_and_cell_masses_agree_where_their_shortcuts_switch(monkeypatch):
+    """The kernel's own arctangent (an octant's ratio reduced to the nearest of the nodes i / 8)
+    and its normal CDF's exact ends (1 from 6 sqrt 2 sigma above an edge, 0 from 28 sqrt 2
+    below): particles on the axes, the diagonals, at the pose itself, at the ratios where the
+    node switches (i / 8 +- 1/16) and at mean rss values around both ends, at K = 8 (bearing
+    cells 0.5 degree wide), against the numpy path."""
+    model, sc = _model(bits=8)
+    rng = np.random.default_rng(11)
+    ratios = np.concatenate([np.arange(17) / 16.0, np.arange(17) / 16.0 + 1e-13, [1e-300]])
+    ang = np.concatenate([np.arctan(ratios), np.arange(8) * np.pi / 4])
+    ang = np.concatenate([ang + q * np.pi / 2 for q in range(4)])
+    rad = np.array([0.0, 1e-9, 3.0, 150.0, 420.0, 590.0, 599.999])
+    A, Rd = np.meshgrid(ang, rad)
+    dx, dy = (Rd * np.cos(A)).ravel(), (Rd * np.sin(A)).ravel()
+    dx[np.abs(dx) < 1e-12 * Rd.ravel()] = 0.0  # the axes exactly, both signed zeros
+    dy[np.abs(dy) < 1e-12 * Rd.ravel()] = -0.0
+    alpha = np.exp(rng.uniform(math.log(5.0), math.log(100.0), dx.size))
+    pose = np.array([[10.0, -20.0, 0.3]])
+    X = np.column_stack([pose[0, 0] + dx, pose[0, 1] + dy, alpha])
+    r = np.array([pose[0, 0] + 100.0, pose[0, 1] - 50.0, 20.0])
+    poses, o = _measured(model, rng, 64, r)
+    poses[:, :2] = pose[0, :2]  # every measurement at the one position, headings drawn
+    det = rng.integers(0, model.n_outcomes - 1, 32)
+    o[:32] = det  # detections in every kind of cell: far below, at and far above m
+    p0, p1 = _both(monkeypatch, lambda: model.prob(X, poses, o))
+    np.testing.assert_allclose(p1, p0, rtol=0, atol=1e-13)
+    floor = sc.filter.lik_floor
+    l0, l1 = _both(monkeypatch, lambda: model.loglik(X, poses, o, floor))
+    np.testing.assert_allclose(l1, l0, rtol=1e-12)

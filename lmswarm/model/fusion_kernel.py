@@ -40,6 +40,9 @@ _SQRT1_2 = math.sqrt(0.5)
 _THREE_PI = 3 * np.pi
 _TWO_PI = 2 * np.pi
 _LN10 = math.log(10.0)
+_HALF_PI = 0.5 * math.pi
+# atan(i / 8), i = 0..8: the nodes of the kernel's arctangent (a constant array to numba)
+_ATAN_NODES = np.array([math.atan(i / 8.0) for i in range(9)])
 
 
 @_jit.njit
@@ -104,7 +107,13 @@ def _kernel(  # noqa: PLR0912, PLR0915 (one loop, numba compiles it whole)
                             break
                     continue
                 g = max(R - dist, 0.0)  # eq. 5
-                mr = mu * math.log1p(g / al) / _LN10  # eq. 4
+                # eq. 4, mu log1p(g / alpha) / ln 10, with log1p(z) = log(1 + z) z / ((1 + z)
+                # - 1) (exact to 2 ulps given log's rounding; the C library's log1p costs
+                # three times a log here)
+                z = g / al
+                w = 1.0 + z
+                l1p = z if w == 1.0 else math.log(w) * (z / (w - 1.0))
+                mr = mu * l1p / _LN10
                 # cell mass: ndtr((m - lo) / s) - ndtr((m - hi) / s) (eq. 21)
                 # ndtr branch for branch as scipy forms it (0.5 + 0.5 erf(x) near 0, 1 - 0.5
                 # erfc(|x|) above, x = a / sqrt 2) with the C library's erf and erfc: near 1
@@ -115,7 +124,11 @@ def _kernel(  # noqa: PLR0912, PLR0915 (one loop, numba compiles it whole)
                     if k == 1 and not cells[1, m] < np.inf:
                         break  # ndtr(-inf) = 0: the open top of NO_DET's cell
                     xe = ((mr - cells[k, m]) / s) * _SQRT1_2
-                    if abs(xe) < 1.0:
+                    if xe >= 6.0:  # 0.5 erfc(6) = 1.1e-17 < 2^-54: 1 - it rounds to 1
+                        q = 1.0
+                    elif xe <= -28.0:  # erfc(28) underflows to 0
+                        q = 0.0
+                    elif abs(xe) < 1.0:
                         q = 0.5 + 0.5 * math.erf(xe)
                     else:
                         q = 0.5 * math.erfc(abs(xe))
@@ -129,7 +142,36 @@ def _kernel(  # noqa: PLR0912, PLR0915 (one loop, numba compiles it whole)
                     if not ll[n] + acc >= t[n]:
                         break
                     continue
-                delta = math.atan2(dy, dx) - poses[m, 2]  # eq. 6, wrapped to (-pi, pi]
+                # eq. 6: atan2(dy, dx) within 2 ulps (as numpy's and the C library's differ)
+                # at half the C library's cost: the octant's ratio r = min / max of |dx|,
+                # |dy| in [0, 1], its nearest node c = i / 8, atan r = atan c + atan u with
+                # u = (r - c) / (1 + r c), |u| <= 1/16, whose series to u^15 is exact to
+                # 1e-19 relative; then the octant's reflections
+                ax, ay = abs(dx), abs(dy)
+                if ax > 0.0 or ay > 0.0:
+                    swap = ay > ax
+                    if swap:
+                        ax, ay = ay, ax
+                    i8 = int(ay / ax * 8.0 + 0.5)
+                    c8 = i8 * 0.125
+                    u = (ay - c8 * ax) / (ax + c8 * ay)
+                    zz = u * u
+                    sr = -1.0 / 15.0
+                    sr = sr * zz + 1.0 / 13.0
+                    sr = sr * zz - 1.0 / 11.0
+                    sr = sr * zz + 1.0 / 9.0
+                    sr = sr * zz - 1.0 / 7.0
+                    sr = sr * zz + 1.0 / 5.0
+                    sr = sr * zz - 1.0 / 3.0
+                    th = _ATAN_NODES[i8] + (u + u * (zz * sr))
+                    if swap:
+                        th = _HALF_PI - th
+                    if dx < 0.0:
+                        th = math.pi - th
+                    th = math.copysign(th, dy)
+                else:
+                    th = math.atan2(dy, dx)  # the signed zeros' conventions
+                delta = th - poses[m, 2]  # wrapped to (-pi, pi]
                 if delta > np.pi:
                     delta -= _TWO_PI
                 if delta <= -np.pi:
