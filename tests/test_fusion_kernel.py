@@ -136,3 +136,24 @@ def test_the_kernels_bearing_and_cell_masses_agree_where_their_shortcuts_switch(
     floor = sc.filter.lik_floor
     l0, l1 = _both(monkeypatch, lambda: model.loglik(X, poses, o, floor))
     np.testing.assert_allclose(l1, l0, rtol=1e-12)
+
+
+def test_in_range_compiled_is_the_numpy_path_bit_for_bit(monkeypatch):
+    """:meth:`SeekerModel.in_range` compiled: the same pairs in the same order and the same
+    distances and offsets, bit for bit (the planner's tables are located from them),
+    including pairs at range_max exactly and within its rounding."""
+    model, _ = _model()
+    rng = np.random.default_rng(5)
+    R = model.cfg.range_max
+    poses = np.column_stack([rng.uniform(-800, 800, (40, 2)), rng.uniform(-np.pi, np.pi, 40)])
+    X = _cloud(rng, 300, poses[0])
+    ang = rng.uniform(-np.pi, np.pi, 40)
+    edge = R * (1.0 + rng.integers(-3, 4, 40) * np.finfo(float).eps)
+    X[:40, 0] = poses[0, 0] + edge * np.cos(ang)  # on the circle of range_max, within ulps
+    X[:40, 1] = poses[0, 1] + edge * np.sin(ang)
+    X[40, :2] = poses[1, :2]  # at a pose
+    a, b = _both(monkeypatch, lambda: model.in_range(X, poses))
+    assert 0 < a[0].size < X.shape[0] * poses.shape[0]
+    for u, v in zip(a, b, strict=True):
+        assert u.dtype == v.dtype
+        np.testing.assert_array_equal(v, u)

@@ -34,7 +34,7 @@ import numpy as np
 
 from lmswarm import _jit
 
-__all__ = ["pair_loglik", "pair_prob", "warm"]
+__all__ = ["in_range", "pair_loglik", "pair_prob", "warm"]
 
 _SQRT1_2 = math.sqrt(0.5)
 _THREE_PI = 3 * np.pi
@@ -207,6 +207,51 @@ def _kernel(  # noqa: PLR0912, PLR0915 (one loop, numba compiles it whole)
                 break
 
 
+@_jit.njit
+def _near(
+    X: np.ndarray,
+    poses: np.ndarray,
+    R: float,
+    R2: float,
+    k: np.ndarray,
+    dist: np.ndarray,
+    dx: np.ndarray,
+    dy: np.ndarray,
+) -> int:
+    """:meth:`SeekerModel.in_range <lmswarm.model.seeker.SeekerModel.in_range>` in one loop:
+    writes the pairs closer than ``R`` (their flat index into ``(P, N)``, distance, dx, dy) to
+    the front of ``k``, ``dist``, ``dx``, ``dy`` (``(P N,)`` each) in index order and returns
+    how many. The same operations as the numpy path (the squared distance below ``R2`` first,
+    then the C library's hypot, which numpy calls too), so the same pairs and values."""
+    N, n_near = X.shape[0], 0
+    for p in range(poses.shape[0]):
+        px, py = poses[p, 0], poses[p, 1]
+        for n in range(N):
+            ddx = X[n, 0] - px
+            ddy = X[n, 1] - py
+            if ddx * ddx + ddy * ddy < R2:
+                d = math.hypot(ddx, ddy)
+                if d < R:
+                    k[n_near] = p * N + n
+                    dist[n_near] = d
+                    dx[n_near] = ddx
+                    dy[n_near] = ddy
+                    n_near += 1
+    return n_near
+
+
+def in_range(model, X: np.ndarray, poses: np.ndarray):
+    """``model.in_range(X, poses)`` compiled: the same ``k``, ``dist``, ``dx``, ``dy``."""
+    X = np.ascontiguousarray(X, dtype=float)
+    P = _poses(poses)
+    size = P.shape[0] * X.shape[0]
+    k, dist = np.empty(size, dtype=np.int64), np.empty(size)
+    dx, dy = np.empty(size), np.empty(size)
+    R = float(model.cfg.range_max)
+    n = _near(X, P, R, (R * R) * (1.0 + 1e-9), k, dist, dx, dy)
+    return k[:n], dist[:n], dx[:n], dy[:n]
+
+
 def _constants(model, floor: float) -> np.ndarray:
     """``par`` of :func:`_kernel` for ``model`` and ``floor`` (cached on the model)."""
     cache = model.__dict__.setdefault("_fusion_par", {})
@@ -294,4 +339,5 @@ def warm(model) -> None:
     its first fusion, on a deadline (the filter calls this when it is built)."""
     if not _warm:
         pair_loglik(model, np.zeros((1, 3)) + 1.0, np.zeros((1, 3)), np.zeros(1, np.int64), 0.0)
+        in_range(model, np.zeros((1, 3)) + 1.0, np.zeros((1, 3)))
         _warm.append(True)

@@ -182,7 +182,12 @@ class SeekerModel:
         flat indices ``k`` into ``(P, N)`` and their ``dist``, ``dx``, ``dy`` (``(K,)`` each,
         the values :meth:`geometry` forms). The distance (hypot) is taken only where the
         squared distance is below range_max^2 (1 + 1e-9), a superset of the pairs in range
-        whatever the rounding of either."""
+        whatever the rounding of either. Compiled (the same operations, so the same values)
+        where ``_jit.enabled()``."""
+        if _jit.enabled():
+            from lmswarm.model.fusion_kernel import in_range
+
+            return in_range(self, X, poses)
         dx = X[None, :, 0] - poses[:, None, 0]
         dy = X[None, :, 1] - poses[:, None, 1]
         R = self.cfg.range_max
