@@ -54,8 +54,7 @@ def _kernel(  # noqa: PLR0912, PLR0915 (one loop, numba compiles it whole)
     chunks: np.ndarray,
     t: np.ndarray,
     par: np.ndarray,
-    Gx: np.ndarray,
-    dGx: np.ndarray,
+    GdG: np.ndarray,
     p_out: np.ndarray,
     ll: np.ndarray,
     alive: np.ndarray,
@@ -63,7 +62,8 @@ def _kernel(  # noqa: PLR0912, PLR0915 (one loop, numba compiles it whole)
     """The pairs of ``X : (N, 3)`` and ``poses : (M, 3)`` with outcome cells ``cells : (4,
     M)`` (rss lo, hi, bearing lo, hi) and detection flags ``det : (M,)``.
 
-    ``par`` = (range_max, mu, sigma_rss, silent, floor, log floor, 1 / h of the G table).
+    ``par`` = (range_max, mu, sigma_rss, silent, floor, log floor, 1 / h of the G table),
+    ``GdG : (n, 2)`` the G table's values and differences side by side (:func:`_G_table`).
     With ``p_out : (N, M)`` (not empty) writes P(o_m | r_n) there; otherwise adds to
     ``ll : (N,)`` the sum of log max(P, floor) over each chunk of measurements
     ``chunks[c, 0]:chunks[c, 1]`` in turn, and clears ``alive[n]`` (stopping row n) when a
@@ -79,7 +79,7 @@ def _kernel(  # noqa: PLR0912, PLR0915 (one loop, numba compiles it whole)
         par[6],
     )
     R2 = (R * R) * (1.0 + 1e-9)
-    top = Gx.size - 2
+    top = GdG.shape[0] - 1
     write = p_out.shape[0] > 0
     N, n_chunks = X.shape[0], chunks.shape[0]
     for n in range(N):
@@ -186,7 +186,7 @@ def _kernel(  # noqa: PLR0912, PLR0915 (one loop, numba compiles it whole)
                         xg = xg - _TWO_PI * sh
                     u = (xg + _THREE_PI) * inv_h
                     i = min(max(int(u), 0), top)
-                    v = sh + (Gx[i] + (u - i) * dGx[i])
+                    v = sh + (GdG[i, 0] + (u - i) * GdG[i, 1])
                     gv = v if k == 0 else gv - v
                 pdet = pr * gv
                 p = pdet if det[m] else 1.0 - pdet
@@ -267,6 +267,15 @@ def _constants(model, floor: float) -> np.ndarray:
     return par
 
 
+def _G_table(model) -> np.ndarray:
+    """The model's G table for the kernel, ``(n, 2)``: ``_Gx[i]`` and ``_dGx[i]`` in one row,
+    so an interpolation reads one cache line, not two (cached on the model)."""
+    GdG = model.__dict__.get("_fusion_G")
+    if GdG is None:
+        GdG = model._fusion_G = np.column_stack([model._Gx[:-1], model._dGx])
+    return GdG
+
+
 def _cells(model, outcomes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The cells ``(4, M)`` of ``outcomes : (M,)`` (:attr:`SeekerModel._cells`) and their
     detection flags ``(M,)``."""
@@ -293,7 +302,7 @@ def pair_prob(model, X: np.ndarray, poses: np.ndarray, outcomes: np.ndarray) -> 
     alive = np.ones(N, dtype=np.bool_)
     chunks = np.array([[0, M]])
     par = _constants(model, 0.0)
-    _kernel(X, P, cells, det, chunks, one, par, model._Gx, model._dGx, out, one, alive)
+    _kernel(X, P, cells, det, chunks, one, par, _G_table(model), out, one, alive)
     return out
 
 
@@ -326,7 +335,7 @@ def pair_loglik(
     ll = np.zeros(N)
     alive = np.ones(N, dtype=np.bool_)
     par = _constants(model, floor)
-    _kernel(X, P, cells, det, ch, tt, par, model._Gx, model._dGx, np.empty((0, 0)), ll, alive)
+    _kernel(X, P, cells, det, ch, tt, par, _G_table(model), np.empty((0, 0)), ll, alive)
     return ll, alive
 
 
