@@ -23,6 +23,7 @@ delta); with the ``"bounded"`` cell rule their width does not grow with L.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import NamedTuple
@@ -35,6 +36,8 @@ from lmswarm.config import PriorConfig, QuantizerConfig, SeekerConfig
 from lmswarm.model.angles import wrap
 from lmswarm.model.quantizer import Quantizer, cell_rule
 from lmswarm.model.rss import mean_rss
+
+_LN10 = math.log(10.0)  # as lmswarm.model.rss
 
 RULES = ("bounded", "all")
 """Cell rules of :class:`CellTables`: ``"all"`` enumerates every cell (the reference),
@@ -200,14 +203,27 @@ class SeekerModel:
     # -- sampling ------------------------------------------------------------------------
     def sample(self, rng: np.random.Generator, pose: np.ndarray, r: np.ndarray) -> Measurement:
         """Draw one raw measurement at ``pose : (3,)`` of the emitter ``r : (3,)`` (eqs. 4-8)."""
-        pose = np.asarray(pose, dtype=float).reshape(1, 3)
-        m, inr, delta = self.geometry(np.asarray(r, dtype=float).reshape(1, 3), pose)
-        rss = float(m[0, 0] + self.cfg.sigma_rss * rng.standard_normal())  # eq. 4
-        rel = float(wrap(delta[0, 0] + self.sample_noise(rng)))  # eqs. 6-7
-        detected = bool(inr[0, 0]) and rss >= 0.0 and abs(rel) <= self.fov  # eq. 8
+        c = self.cfg
+        x, y, phi = (float(v) for v in np.asarray(pose, dtype=float).reshape(3))
+        xt, yt, alpha = (float(v) for v in np.asarray(r, dtype=float).reshape(3))
+        # :meth:`geometry` of one pair in floats: the same IEEE operations, and numpy's own
+        # hypot, log1p and arctan2 (their loops at n = 1, as on geometry's (1, 1) arrays)
+        dx, dy = xt - x, yt - y
+        dist = float(np.hypot(dx, dy))
+        g = max(c.range_max - dist, 0.0)  # eq. 5
+        m = c.mu * float(np.log1p(g / alpha)) / _LN10  # eq. 4 mean (rss.mean_rss)
+        inr = dist < c.range_max if self.silent else True
+        delta = float(np.arctan2(dy, dx)) - phi  # eq. 6, wrapped as _relative_bearing
+        if delta > np.pi:
+            delta -= 2 * np.pi
+        if delta <= -np.pi:
+            delta += 2 * np.pi
+        rss = float(m + c.sigma_rss * rng.standard_normal())  # eq. 4
+        rel = float(wrap(delta + self.sample_noise(rng)))  # eqs. 6-7
+        detected = inr and rss >= 0.0 and abs(rel) <= self.fov  # eq. 8
         if not detected:
             return Measurement(False)
-        return Measurement(True, rss, float(wrap(rel + pose[0, 2])))
+        return Measurement(True, rss, float(wrap(rel + phi)))
 
     def quantize(self, z: Measurement, phi: float) -> int:
         """Outcome index of ``z`` taken with heading ``phi`` (eq. 20)."""
