@@ -14,6 +14,7 @@ from lmswarm.planning.search import (
     detection_value,
     macro_plans,
     plan_search,
+    prefix_keys,
 )
 
 SC = Scenario()
@@ -159,3 +160,26 @@ def test_certain_detection_gives_a_finite_log_miss_without_a_warning():
     np.testing.assert_array_equal(lm[:, 1], np.log1p(-pd_far))  # the others as before
     assert np.all(np.isfinite(v)) and np.all((v >= 0) & (v <= 1))
     assert np.all(np.isfinite(vt)) and np.all((vt >= 0) & (vt <= 1))
+
+
+def test_the_search_computes_each_shared_pose_once_with_the_same_values():
+    """Macro-actions turning j steps share their first j poses (:func:`prefix_keys`): equal
+    keys are equal poses bit for bit, and both values computed once per distinct pose are the
+    values computed at every pose, bit for bit (a cloud partly in reach, a wall cutting some
+    macro-actions short, peers' poses fixed)."""
+    rng = np.random.default_rng(4)
+    X = np.column_stack([rng.uniform(-1000, 1000, (300, 2)), rng.uniform(5, 100, 300)])
+    W = rng.dirichlet(np.ones(300))
+    for s in (np.array([700.0, -100.0, 0.3, 200.0]), np.array([-100.0, -800.0, -2.0, 200.0])):
+        M, states, mask = macro_plans(s, 20, DYN)
+        keys = prefix_keys(M)
+        _, first, inv = np.unique(keys.ravel(), return_index=True, return_inverse=True)
+        poses = states[..., :3].reshape(-1, 3)
+        assert np.array_equal(poses[first][inv.ravel()], poses)
+        assert first.size < 0.8 * keys.size
+        assert not mask.all()
+        fixed = states[3, :, :3]
+        args = (MODEL, X, W, fixed, states[..., :3], mask)
+        assert np.array_equal(detection_value(*args, keys=keys), detection_value(*args))
+        a, b = detection_time_value(*args, 20, keys=keys), detection_time_value(*args, 20)
+        assert np.array_equal(a, b)

@@ -71,14 +71,38 @@ def _log_miss(model: SeekerModel, X: np.ndarray, poses: np.ndarray) -> np.ndarra
     return np.log1p(-np.minimum(pd, np.nextafter(pd.dtype.type(1), pd.dtype.type(0))))
 
 
+def prefix_keys(A: np.ndarray) -> np.ndarray:
+    """``(C, H)`` int: the action prefix ``A[c, :t + 1]`` of every step of the macro-actions
+    ``A : (C, H)`` as one number (digits a + 1 in base 4), so two steps with the same key
+    are the same pose (rolled out from one state by the same actions)."""
+    C, H = A.shape
+    if H > 30:  # 4^31 overflows int64: no two keys equal
+        return np.arange(C * H, dtype=np.int64).reshape(C, H)
+    return np.cumsum((A.astype(np.int64) + 1) * 4 ** np.arange(H, dtype=np.int64), axis=1)
+
+
 def _candidates_log_miss(
-    model: SeekerModel, X: np.ndarray, poses: np.ndarray, mask: np.ndarray
+    model: SeekerModel,
+    X: np.ndarray,
+    poses: np.ndarray,
+    mask: np.ndarray,
+    keys: np.ndarray | None = None,
 ) -> np.ndarray:
     """:func:`_log_miss` of candidates ``poses : (C, H, 3)``, ``(C, H, N)``, 0 (no
-    measurement) where ``mask : (C, H)`` is False."""
+    measurement) where ``mask : (C, H)`` is False. With ``keys : (C, H)``
+    (:func:`prefix_keys`) each distinct pose of the masked ones is computed once: the macro-
+    actions turning j steps share their first j poses, a quarter of the poses of the paper's
+    25 x 20 (the values are elementwise, so the same)."""
     C, H, _ = poses.shape
-    lm = _log_miss(model, X, poses.reshape(-1, 3)).reshape(C, H, -1)
-    return np.where(mask[..., None], lm, 0.0)
+    if keys is None:
+        lm = _log_miss(model, X, poses.reshape(-1, 3)).reshape(C, H, -1)
+        return np.where(mask[..., None], lm, 0.0)
+    on = np.flatnonzero(mask.ravel())
+    _, first, inv = np.unique(keys.ravel().take(on), return_index=True, return_inverse=True)
+    lm_on = _log_miss(model, X, poses.reshape(-1, 3)[on.take(first)])  # the tables' dtype
+    lm = np.zeros((C * H, len(X)), dtype=lm_on.dtype)
+    lm[on] = lm_on[inv.ravel()]
+    return lm.reshape(C, H, -1)
 
 
 def detection_value(
@@ -88,17 +112,19 @@ def detection_value(
     fixed: np.ndarray,
     poses: np.ndarray,
     mask: np.ndarray,
+    keys: np.ndarray | None = None,
 ) -> np.ndarray:
     """V_c (module docstring) for candidates ``poses : (C, H, 3)`` with ``mask : (C, H)``.
 
-    ``X : (N, 3)``, ``W : (N,)`` the belief, ``fixed : (F, 3)`` the earlier agents' poses.
+    ``X : (N, 3)``, ``W : (N,)`` the belief, ``fixed : (F, 3)`` the earlier agents' poses;
+    ``keys`` (:func:`prefix_keys`) names the poses that are one.
     """
     fixed = np.asarray(fixed, dtype=float).reshape(-1, 3)
     log_q = np.zeros(len(X))  # log P(no detection by the fixed poses | r_n)
     if fixed.shape[0]:
         log_q = _log_miss(model, X, fixed).sum(0)
     # (C, N): no detection along the candidate
-    miss = np.exp(_candidates_log_miss(model, X, poses, mask).sum(axis=1))
+    miss = np.exp(_candidates_log_miss(model, X, poses, mask, keys).sum(axis=1))
     return (1.0 - miss) @ (W * np.exp(log_q))
 
 
@@ -110,6 +136,7 @@ def detection_time_value(
     poses: np.ndarray,
     mask: np.ndarray,
     steps: int,
+    keys: np.ndarray | None = None,
 ) -> np.ndarray:
     """V_c of ``soonest`` (module docstring) for ``poses : (C, H, 3)``, ``mask : (C, H)``.
 
@@ -125,7 +152,7 @@ def detection_time_value(
         log_q[:S] = np.cumsum(lf.sum(0), axis=0)
         log_q[S:] = log_q[S - 1]
     # (C, H, N): none by step t
-    miss = np.exp(np.cumsum(_candidates_log_miss(model, X, poses, mask), axis=1))
+    miss = np.exp(np.cumsum(_candidates_log_miss(model, X, poses, mask, keys), axis=1))
     return np.einsum("ctn,tn->c", 1.0 - miss, W * np.exp(log_q)) / H
 
 
@@ -155,6 +182,10 @@ def plan_search(
     if not ok.any():
         return None
     args = (model, X, W, fixed, states[ok][..., :3], mask[ok])
-    v = detection_value(*args) if objective == "detection" else detection_time_value(*args, H)
+    keys = prefix_keys(M[ok])
+    if objective == "detection":
+        v = detection_value(*args, keys=keys)
+    else:
+        v = detection_time_value(*args, H, keys=keys)
     best = int(np.argmax(v))
     return int(idx[ok][best]) if v[best] > tol else None
