@@ -157,3 +157,48 @@ def test_in_range_compiled_is_the_numpy_path_bit_for_bit(monkeypatch):
     for u, v in zip(a, b, strict=True):
         assert u.dtype == v.dtype
         np.testing.assert_array_equal(v, u)
+
+
+def test_compiled_ess_and_tempering_bisection_agree_with_the_numpy_path(monkeypatch):
+    """The ESS in one loop (the C library's exp, sums left to right) within 1e-13 relative of
+    numpy's, and the tempering bisection's 30 steps turning the same way: the same delta
+    bit for bit unless an ESS falls within those ulps of the threshold."""
+    from lmswarm.estimation.resampling import ess_of
+
+    model, sc = _model()
+    rng = np.random.default_rng(3)
+    pf = ParticleFilter(model, sc.filter, sc.prior, sc.dynamics.area, np.random.default_rng(1))
+    same = 0
+    for _ in range(300):
+        pf.lw = rng.normal(0.0, rng.uniform(0.1, 3.0), 200)
+        pf.lw[rng.random(200) < 0.05] = -np.inf  # particles of weight 0
+        ll = -rng.gamma(1.0, rng.uniform(0.5, 20.0), 200)
+        e0, e1 = _both(monkeypatch, lambda: ess_of(pf.lw + 0.7 * ll))  # noqa: B023
+        assert abs(e1 - e0) <= 1e-13 * e0
+        d0, d1 = _both(monkeypatch, lambda: pf._bisect(ll, 1.0, 100.0))  # noqa: B023
+        same += d0 == d1
+        assert abs(d1 - d0) <= 2.0**-29
+    assert same >= 297
+
+
+def test_batch_prob_gives_update_what_the_numpy_path_computes():
+    """``update``'s reading of a batch in one loop: the floored measurements exactly, the
+    batch log-likelihood within 1e-12 relative, the predictive within 1e-13 relative."""
+    from lmswarm.model.fusion_kernel import batch_prob, pair_prob
+
+    model, sc = _model()
+    rng = np.random.default_rng(9)
+    r = np.array([30.0, 40.0, 25.0])
+    floor = sc.filter.lik_floor
+    for M in (1, 4, 13):
+        X = _cloud(rng, 200, r)
+        poses, o = _measured(model, rng, M, r)
+        poses[0, :2] = (5000.0, 5000.0)  # out of everyone's range: a detection there is
+        o[0] = 0  # floored for every particle
+        W = rng.dirichlet(np.ones(200))
+        p, floored, ll, pred = batch_prob(model, X, poses, o, floor, W)
+        np.testing.assert_array_equal(p, pair_prob(model, X, poses, o))
+        np.testing.assert_array_equal(floored, np.all(p <= floor, axis=0))
+        assert floored[0]
+        np.testing.assert_allclose(ll, np.log(np.maximum(p, floor)).sum(axis=1), rtol=1e-12)
+        np.testing.assert_allclose(pred, W @ p, rtol=1e-13)

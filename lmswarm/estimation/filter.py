@@ -244,13 +244,21 @@ class ParticleFilter:
         if outcomes.size == 0:
             return
         floor = self.cfg.lik_floor
-        p = self.model.prob(self.X, poses, outcomes)  # (N, B)
-        floored = np.all(p <= floor, axis=0)
+        if _jit.enabled():  # the same quantities from the compiled likelihood, in two loops
+            from lmswarm.model.fusion_kernel import batch_prob
+
+            p, floored, ll_new, pred = batch_prob(
+                self.model, self.X, poses, outcomes, floor, self.W
+            )
+        else:
+            p = self.model.prob(self.X, poses, outcomes)  # (N, B)
+            floored = np.all(p <= floor, axis=0)
+            with np.errstate(divide="ignore"):
+                ll_new = np.log(np.maximum(p, floor)).sum(axis=1)  # as SeekerModel.loglik
+            pred = self.W @ p
         self.n_floored += int(floored.sum())
-        with np.errstate(divide="ignore"):
-            ll_new = np.log(np.maximum(p, floor)).sum(axis=1)  # as SeekerModel.loglik
         # the tail is at least p_pred(o) = sum_n W_n p(o | r_n): test only the unlikely ones
-        bad = floored | (self.W @ p < self.cfg.recovery_p)
+        bad = floored | (pred < self.cfg.recovery_p)
         if bad.any():
             bad[bad] = self.predictive_tail(poses[bad], outcomes[bad]) < self.cfg.recovery_p
             bad |= floored
@@ -518,7 +526,12 @@ class ParticleFilter:
         return ll, alive
 
     def _bisect(self, ll_new: np.ndarray, hi: float, thr: float) -> float:
-        """Largest delta in (0, hi] with ESS(lw + delta ll_new) >= thr (bisection)."""
+        """Largest delta in (0, hi] with ESS(lw + delta ll_new) >= thr (bisection); the 30
+        steps in one compiled loop where ``_jit.enabled()``."""
+        if _jit.enabled():
+            from lmswarm.model.fusion_kernel import ess_line
+
+            return max(ess_line(self.lw, ll_new, 0.0, hi, thr, 30), 1e-6)
         lo = 0.0
         for _ in range(30):
             mid = 0.5 * (lo + hi)

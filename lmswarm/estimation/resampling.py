@@ -11,7 +11,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from lmswarm import registry
+from lmswarm import _jit, registry
 from lmswarm.registry import Registry
 
 
@@ -23,7 +23,13 @@ def normalize(lw: np.ndarray) -> np.ndarray:
 
 
 def ess_of(lw: np.ndarray) -> float:
-    """ESS of log-weights ``lw : (..., N)`` along the last axis (float for 1-D input)."""
+    """ESS of log-weights ``lw : (..., N)`` along the last axis (float for 1-D input);
+    compiled (:func:`lmswarm.model.fusion_kernel.ess_line`) for 1-D input where
+    ``_jit.enabled()``."""
+    if lw.ndim == 1 and _jit.enabled():
+        from lmswarm.model.fusion_kernel import ess_line
+
+        return ess_line(lw, lw, 0.0, 0.0, 0.0, 0)
     # the ufuncs' reductions directly (np.max, np.sum wrap them in Python; the filter's
     # tempering bisection calls this 30 times a stage)
     w = np.exp(lw - np.maximum.reduce(lw, axis=-1, keepdims=True))

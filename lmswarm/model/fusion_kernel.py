@@ -34,7 +34,7 @@ import numpy as np
 
 from lmswarm import _jit
 
-__all__ = ["in_range", "pair_loglik", "pair_prob", "warm"]
+__all__ = ["batch_prob", "ess_line", "in_range", "pair_loglik", "pair_prob", "warm"]
 
 _SQRT1_2 = math.sqrt(0.5)
 _THREE_PI = 3 * np.pi
@@ -252,6 +252,77 @@ def in_range(model, X: np.ndarray, poses: np.ndarray):
     return k[:n], dist[:n], dx[:n], dy[:n]
 
 
+@_jit.njit
+def _batch_stats(
+    p: np.ndarray,
+    floor: float,
+    W: np.ndarray,
+    floored: np.ndarray,
+    ll: np.ndarray,
+    pred: np.ndarray,
+) -> None:
+    """What ``ParticleFilter.update`` reads of a batch's ``p : (N, M)`` with weights ``W :
+    (N,)``: whether each measurement is at or below ``floor`` for every particle (``floored :
+    (M,)``), each particle's sum of log max(p, floor) (``ll : (N,)``, left to right) and the
+    predictive sum_n W_n p_nm (``pred : (M,)``)."""
+    N, M = p.shape
+    for m in range(M):
+        floored[m] = True
+        pred[m] = 0.0
+    for n in range(N):
+        acc = 0.0
+        for m in range(M):
+            v = p[n, m]
+            if not v <= floor:
+                floored[m] = False
+            acc += math.log(max(v, floor))
+            pred[m] += W[n] * v
+        ll[n] = acc
+
+
+def batch_prob(model, X, poses, outcomes, floor: float, W: np.ndarray):
+    """:func:`pair_prob` and, from it in one more loop, whether each measurement is floored
+    for every particle ``(M,)``, the log-likelihood of the batch ``(N,)`` and the predictive
+    probability of each measurement ``(M,)`` under the weights ``W : (N,)``."""
+    p = pair_prob(model, X, poses, outcomes)
+    N, M = p.shape
+    floored, ll, pred = np.empty(M, dtype=np.bool_), np.empty(N), np.empty(M)
+    _batch_stats(p, float(floor), np.ascontiguousarray(W, dtype=float), floored, ll, pred)
+    return p, floored, ll, pred
+
+
+@_jit.njit
+def ess_line(lw: np.ndarray, ll: np.ndarray, c: float, hi: float, thr: float, n_iter: int) -> float:
+    """The fusion's effective sample size in one loop: of the log-weights ``lw + c ll``
+    (``n_iter = 0``), or (``n_iter > 0``) the lower end after ``n_iter`` bisection steps on
+    (0, ``hi``] for ESS(lw + delta ll) >= ``thr`` (``ParticleFilter._bisect``). Each ESS is
+    ``resampling.ess_of``'s operations with the C library's exp and its sums left to right:
+    within a few ulps of numpy's, so a bisection step turns the other way only where the ESS
+    is that close to ``thr``."""
+    N = lw.size
+    a = np.empty(N)
+    lo = 0.0
+    for _ in range(max(n_iter, 1)):
+        mid = c if n_iter == 0 else 0.5 * (lo + hi)
+        top = -np.inf
+        for n in range(N):
+            a[n] = lw[n] + mid * ll[n] if mid != 0.0 else lw[n]  # (0 x -inf is NaN)
+            top = max(top, a[n])
+        s1, s2 = 0.0, 0.0
+        for n in range(N):
+            w = math.exp(a[n] - top)
+            s1 += w
+            s2 += w * w
+        ess = s1 * s1 / s2
+        if n_iter == 0:
+            return ess
+        if ess >= thr:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
 def _constants(model, floor: float) -> np.ndarray:
     """``par`` of :func:`_kernel` for ``model`` and ``floor`` (cached on the model)."""
     cache = model.__dict__.setdefault("_fusion_par", {})
@@ -349,4 +420,8 @@ def warm(model) -> None:
     if not _warm:
         pair_loglik(model, np.zeros((1, 3)) + 1.0, np.zeros((1, 3)), np.zeros(1, np.int64), 0.0)
         in_range(model, np.zeros((1, 3)) + 1.0, np.zeros((1, 3)))
+        ess_line(np.zeros(2), np.zeros(2), 0.0, 1.0, 1.0, 1)
+        batch_prob(
+            model, np.zeros((1, 3)) + 1.0, np.zeros((1, 3)), np.zeros(1, np.int64), 0.0, [1.0]
+        )
         _warm.append(True)
