@@ -1,11 +1,14 @@
-"""Paired comparison of the planner's two paths: final RMSE, compiled minus numpy, seed by seed.
+"""Paired comparison of the two paths: final RMSE, compiled minus numpy, seed by seed.
 
 Each seed's paper replicate (``simulate(Scenario(), seed)``, 4 agents, 100 steps) runs twice,
 once with ``LMSWARM_KERNELS=numpy`` (bit-identical to the landed code) and once with the
-compiled kernels (``numba``); the two differ only where the compiled information values
-(within 1e-12 of a float64 evaluation, within float32 precision of the numpy path) change a
-decision. Prints one JSON line per seed, then the summary: how many pairs are identical, the
-mean difference, its standard error and 95% interval (t distribution), and the 1-minute load.
+compiled kernels (``numba``). The switch (``_jit.MODE``) is process-wide, so it switches
+*every* compiled kernel at once: the planner's information and the filter's (the fusion's
+likelihood, its ESS and tempering bisection, ``in_range``). The two differ only where the
+compiled values (the information within 1e-12 of a float64 evaluation and within float32
+precision of the numpy path; the log-likelihoods within 1e-12 relative) change a decision.
+Prints one JSON line per seed, then the summary: how many pairs are identical, the mean
+difference, its standard error and 95% interval (t distribution), and the 1-minute load.
 
 Usage::
 

@@ -422,6 +422,6 @@ def warm(model) -> None:
         in_range(model, np.zeros((1, 3)) + 1.0, np.zeros((1, 3)))
         ess_line(np.zeros(2), np.zeros(2), 0.0, 1.0, 1.0, 1)
         batch_prob(
-            model, np.zeros((1, 3)) + 1.0, np.zeros((1, 3)), np.zeros(1, np.int64), 0.0, [1.0]
+            model, np.zeros((1, 3)) + 1.0, np.zeros((1, 3)), np.zeros(1, np.int64), 0.0, np.ones(1)
         )
         _warm.append(True)
