@@ -105,3 +105,100 @@ def test_history_loglik_keeps_and_drops_the_rows_the_numpy_path_does(monkeypatch
     np.testing.assert_array_equal(ok1, l0 >= t)
     np.testing.assert_allclose(ll1[ok1], ll0[ok0], rtol=1e-12)
     assert np.all(ll1[~ok1] >= l1[~ok1] - 1e-9)
+
+
+def test_the_kernels_bearing_and_cell_masses_agree_where_their_shortcuts_switch(monkeypatch):
+    """The kernel's own arctangent (an octant's ratio reduced to the nearest of the nodes i / 8)
+    and its normal CDF's exact ends (1 from 6 sqrt 2 sigma above an edge, 0 from 28 sqrt 2
+    below): particles on the axes, the diagonals, at the pose itself, at the ratios where the
+    node switches (i / 8 +- 1/16) and at mean rss values around both ends, at K = 8 (bearing
+    cells 0.5 degree wide), against the numpy path."""
+    model, sc = _model(bits=8)
+    rng = np.random.default_rng(11)
+    ratios = np.concatenate([np.arange(17) / 16.0, np.arange(17) / 16.0 + 1e-13, [1e-300]])
+    ang = np.concatenate([np.arctan(ratios), np.arange(8) * np.pi / 4])
+    ang = np.concatenate([ang + q * np.pi / 2 for q in range(4)])
+    rad = np.array([0.0, 1e-9, 3.0, 150.0, 420.0, 590.0, 599.999])
+    A, Rd = np.meshgrid(ang, rad)
+    dx, dy = (Rd * np.cos(A)).ravel(), (Rd * np.sin(A)).ravel()
+    dx[np.abs(dx) < 1e-12 * Rd.ravel()] = 0.0  # the axes exactly, both signed zeros
+    dy[np.abs(dy) < 1e-12 * Rd.ravel()] = -0.0
+    alpha = np.exp(rng.uniform(math.log(5.0), math.log(100.0), dx.size))
+    pose = np.array([[10.0, -20.0, 0.3]])
+    X = np.column_stack([pose[0, 0] + dx, pose[0, 1] + dy, alpha])
+    r = np.array([pose[0, 0] + 100.0, pose[0, 1] - 50.0, 20.0])
+    poses, o = _measured(model, rng, 64, r)
+    poses[:, :2] = pose[0, :2]  # every measurement at the one position, headings drawn
+    det = rng.integers(0, model.n_outcomes - 1, 32)
+    o[:32] = det  # detections in every kind of cell: far below, at and far above m
+    p0, p1 = _both(monkeypatch, lambda: model.prob(X, poses, o))
+    np.testing.assert_allclose(p1, p0, rtol=0, atol=1e-13)
+    floor = sc.filter.lik_floor
+    l0, l1 = _both(monkeypatch, lambda: model.loglik(X, poses, o, floor))
+    np.testing.assert_allclose(l1, l0, rtol=1e-12)
+
+
+def test_in_range_compiled_is_the_numpy_path_bit_for_bit(monkeypatch):
+    """:meth:`SeekerModel.in_range` compiled: the same pairs in the same order and the same
+    distances and offsets, bit for bit (the planner's tables are located from them),
+    including pairs at range_max exactly and within its rounding."""
+    model, _ = _model()
+    rng = np.random.default_rng(5)
+    R = model.cfg.range_max
+    poses = np.column_stack([rng.uniform(-800, 800, (40, 2)), rng.uniform(-np.pi, np.pi, 40)])
+    X = _cloud(rng, 300, poses[0])
+    ang = rng.uniform(-np.pi, np.pi, 40)
+    edge = R * (1.0 + rng.integers(-3, 4, 40) * np.finfo(float).eps)
+    X[:40, 0] = poses[0, 0] + edge * np.cos(ang)  # on the circle of range_max, within ulps
+    X[:40, 1] = poses[0, 1] + edge * np.sin(ang)
+    X[40, :2] = poses[1, :2]  # at a pose
+    a, b = _both(monkeypatch, lambda: model.in_range(X, poses))
+    assert 0 < a[0].size < X.shape[0] * poses.shape[0]
+    for u, v in zip(a, b, strict=True):
+        assert u.dtype == v.dtype
+        np.testing.assert_array_equal(v, u)
+
+
+def test_compiled_ess_and_tempering_bisection_agree_with_the_numpy_path(monkeypatch):
+    """The ESS in one loop (the C library's exp, sums left to right) within 1e-13 relative of
+    numpy's, and the tempering bisection's 30 steps turning the same way: the same delta
+    bit for bit unless an ESS falls within those ulps of the threshold."""
+    from lmswarm.estimation.resampling import ess_of
+
+    model, sc = _model()
+    rng = np.random.default_rng(3)
+    pf = ParticleFilter(model, sc.filter, sc.prior, sc.dynamics.area, np.random.default_rng(1))
+    same = 0
+    for _ in range(300):
+        pf.lw = rng.normal(0.0, rng.uniform(0.1, 3.0), 200)
+        pf.lw[rng.random(200) < 0.05] = -np.inf  # particles of weight 0
+        ll = -rng.gamma(1.0, rng.uniform(0.5, 20.0), 200)
+        e0, e1 = _both(monkeypatch, lambda: ess_of(pf.lw + 0.7 * ll))  # noqa: B023
+        assert abs(e1 - e0) <= 1e-13 * e0
+        d0, d1 = _both(monkeypatch, lambda: pf._bisect(ll, 1.0, 100.0))  # noqa: B023
+        same += d0 == d1
+        assert abs(d1 - d0) <= 2.0**-29
+    assert same >= 297
+
+
+def test_batch_prob_gives_update_what_the_numpy_path_computes():
+    """``update``'s reading of a batch in one loop: the floored measurements exactly, the
+    batch log-likelihood within 1e-12 relative, the predictive within 1e-13 relative."""
+    from lmswarm.model.fusion_kernel import batch_prob, pair_prob
+
+    model, sc = _model()
+    rng = np.random.default_rng(9)
+    r = np.array([30.0, 40.0, 25.0])
+    floor = sc.filter.lik_floor
+    for M in (1, 4, 13):
+        X = _cloud(rng, 200, r)
+        poses, o = _measured(model, rng, M, r)
+        poses[0, :2] = (5000.0, 5000.0)  # out of everyone's range: a detection there is
+        o[0] = 0  # floored for every particle
+        W = rng.dirichlet(np.ones(200))
+        p, floored, ll, pred = batch_prob(model, X, poses, o, floor, W)
+        np.testing.assert_array_equal(p, pair_prob(model, X, poses, o))
+        np.testing.assert_array_equal(floored, np.all(p <= floor, axis=0))
+        assert floored[0]
+        np.testing.assert_allclose(ll, np.log(np.maximum(p, floor)).sum(axis=1), rtol=1e-12)
+        np.testing.assert_allclose(pred, W @ p, rtol=1e-13)

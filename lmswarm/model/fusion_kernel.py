@@ -34,12 +34,15 @@ import numpy as np
 
 from lmswarm import _jit
 
-__all__ = ["pair_loglik", "pair_prob", "warm"]
+__all__ = ["batch_prob", "ess_line", "in_range", "pair_loglik", "pair_prob", "warm"]
 
 _SQRT1_2 = math.sqrt(0.5)
 _THREE_PI = 3 * np.pi
 _TWO_PI = 2 * np.pi
 _LN10 = math.log(10.0)
+_HALF_PI = 0.5 * math.pi
+# atan(i / 8), i = 0..8: the nodes of the kernel's arctangent (a constant array to numba)
+_ATAN_NODES = np.array([math.atan(i / 8.0) for i in range(9)])
 
 
 @_jit.njit
@@ -51,8 +54,7 @@ def _kernel(  # noqa: PLR0912, PLR0915 (one loop, numba compiles it whole)
     chunks: np.ndarray,
     t: np.ndarray,
     par: np.ndarray,
-    Gx: np.ndarray,
-    dGx: np.ndarray,
+    GdG: np.ndarray,
     p_out: np.ndarray,
     ll: np.ndarray,
     alive: np.ndarray,
@@ -60,7 +62,8 @@ def _kernel(  # noqa: PLR0912, PLR0915 (one loop, numba compiles it whole)
     """The pairs of ``X : (N, 3)`` and ``poses : (M, 3)`` with outcome cells ``cells : (4,
     M)`` (rss lo, hi, bearing lo, hi) and detection flags ``det : (M,)``.
 
-    ``par`` = (range_max, mu, sigma_rss, silent, floor, log floor, 1 / h of the G table).
+    ``par`` = (range_max, mu, sigma_rss, silent, floor, log floor, 1 / h of the G table),
+    ``GdG : (n, 2)`` the G table's values and differences side by side (:func:`_G_table`).
     With ``p_out : (N, M)`` (not empty) writes P(o_m | r_n) there; otherwise adds to
     ``ll : (N,)`` the sum of log max(P, floor) over each chunk of measurements
     ``chunks[c, 0]:chunks[c, 1]`` in turn, and clears ``alive[n]`` (stopping row n) when a
@@ -76,7 +79,7 @@ def _kernel(  # noqa: PLR0912, PLR0915 (one loop, numba compiles it whole)
         par[6],
     )
     R2 = (R * R) * (1.0 + 1e-9)
-    top = Gx.size - 2
+    top = GdG.shape[0] - 1
     write = p_out.shape[0] > 0
     N, n_chunks = X.shape[0], chunks.shape[0]
     for n in range(N):
@@ -104,7 +107,13 @@ def _kernel(  # noqa: PLR0912, PLR0915 (one loop, numba compiles it whole)
                             break
                     continue
                 g = max(R - dist, 0.0)  # eq. 5
-                mr = mu * math.log1p(g / al) / _LN10  # eq. 4
+                # eq. 4, mu log1p(g / alpha) / ln 10, with log1p(z) = log(1 + z) z / ((1 + z)
+                # - 1) (exact to 2 ulps given log's rounding; the C library's log1p costs
+                # three times a log here)
+                z = g / al
+                w = 1.0 + z
+                l1p = z if w == 1.0 else math.log(w) * (z / (w - 1.0))
+                mr = mu * l1p / _LN10
                 # cell mass: ndtr((m - lo) / s) - ndtr((m - hi) / s) (eq. 21)
                 # ndtr branch for branch as scipy forms it (0.5 + 0.5 erf(x) near 0, 1 - 0.5
                 # erfc(|x|) above, x = a / sqrt 2) with the C library's erf and erfc: near 1
@@ -115,7 +124,11 @@ def _kernel(  # noqa: PLR0912, PLR0915 (one loop, numba compiles it whole)
                     if k == 1 and not cells[1, m] < np.inf:
                         break  # ndtr(-inf) = 0: the open top of NO_DET's cell
                     xe = ((mr - cells[k, m]) / s) * _SQRT1_2
-                    if abs(xe) < 1.0:
+                    if xe >= 6.0:  # 0.5 erfc(6) = 1.1e-17 < 2^-54: 1 - it rounds to 1
+                        q = 1.0
+                    elif xe <= -28.0:  # erfc(28) underflows to 0
+                        q = 0.0
+                    elif abs(xe) < 1.0:
                         q = 0.5 + 0.5 * math.erf(xe)
                     else:
                         q = 0.5 * math.erfc(abs(xe))
@@ -129,7 +142,36 @@ def _kernel(  # noqa: PLR0912, PLR0915 (one loop, numba compiles it whole)
                     if not ll[n] + acc >= t[n]:
                         break
                     continue
-                delta = math.atan2(dy, dx) - poses[m, 2]  # eq. 6, wrapped to (-pi, pi]
+                # eq. 6: atan2(dy, dx) within 2 ulps (as numpy's and the C library's differ)
+                # at half the C library's cost: the octant's ratio r = min / max of |dx|,
+                # |dy| in [0, 1], its nearest node c = i / 8, atan r = atan c + atan u with
+                # u = (r - c) / (1 + r c), |u| <= 1/16, whose series to u^15 is exact to
+                # 1e-19 relative; then the octant's reflections
+                ax, ay = abs(dx), abs(dy)
+                if ax > 0.0 or ay > 0.0:
+                    swap = ay > ax
+                    if swap:
+                        ax, ay = ay, ax
+                    i8 = int(ay / ax * 8.0 + 0.5)
+                    c8 = i8 * 0.125
+                    u = (ay - c8 * ax) / (ax + c8 * ay)
+                    zz = u * u
+                    sr = -1.0 / 15.0
+                    sr = sr * zz + 1.0 / 13.0
+                    sr = sr * zz - 1.0 / 11.0
+                    sr = sr * zz + 1.0 / 9.0
+                    sr = sr * zz - 1.0 / 7.0
+                    sr = sr * zz + 1.0 / 5.0
+                    sr = sr * zz - 1.0 / 3.0
+                    th = _ATAN_NODES[i8] + (u + u * (zz * sr))
+                    if swap:
+                        th = _HALF_PI - th
+                    if dx < 0.0:
+                        th = math.pi - th
+                    th = math.copysign(th, dy)
+                else:
+                    th = math.atan2(dy, dx)  # the signed zeros' conventions
+                delta = th - poses[m, 2]  # wrapped to (-pi, pi]
                 if delta > np.pi:
                     delta -= _TWO_PI
                 if delta <= -np.pi:
@@ -144,7 +186,7 @@ def _kernel(  # noqa: PLR0912, PLR0915 (one loop, numba compiles it whole)
                         xg = xg - _TWO_PI * sh
                     u = (xg + _THREE_PI) * inv_h
                     i = min(max(int(u), 0), top)
-                    v = sh + (Gx[i] + (u - i) * dGx[i])
+                    v = sh + (GdG[i, 0] + (u - i) * GdG[i, 1])
                     gv = v if k == 0 else gv - v
                 pdet = pr * gv
                 p = pdet if det[m] else 1.0 - pdet
@@ -165,6 +207,122 @@ def _kernel(  # noqa: PLR0912, PLR0915 (one loop, numba compiles it whole)
                 break
 
 
+@_jit.njit
+def _near(
+    X: np.ndarray,
+    poses: np.ndarray,
+    R: float,
+    R2: float,
+    k: np.ndarray,
+    dist: np.ndarray,
+    dx: np.ndarray,
+    dy: np.ndarray,
+) -> int:
+    """:meth:`SeekerModel.in_range <lmswarm.model.seeker.SeekerModel.in_range>` in one loop:
+    writes the pairs closer than ``R`` (their flat index into ``(P, N)``, distance, dx, dy) to
+    the front of ``k``, ``dist``, ``dx``, ``dy`` (``(P N,)`` each) in index order and returns
+    how many. The same operations as the numpy path (the squared distance below ``R2`` first,
+    then the C library's hypot, which numpy calls too), so the same pairs and values."""
+    N, n_near = X.shape[0], 0
+    for p in range(poses.shape[0]):
+        px, py = poses[p, 0], poses[p, 1]
+        for n in range(N):
+            ddx = X[n, 0] - px
+            ddy = X[n, 1] - py
+            if ddx * ddx + ddy * ddy < R2:
+                d = math.hypot(ddx, ddy)
+                if d < R:
+                    k[n_near] = p * N + n
+                    dist[n_near] = d
+                    dx[n_near] = ddx
+                    dy[n_near] = ddy
+                    n_near += 1
+    return n_near
+
+
+def in_range(model, X: np.ndarray, poses: np.ndarray):
+    """``model.in_range(X, poses)`` compiled: the same ``k``, ``dist``, ``dx``, ``dy``."""
+    X = np.ascontiguousarray(X, dtype=float)
+    P = _poses(poses)
+    size = P.shape[0] * X.shape[0]
+    k, dist = np.empty(size, dtype=np.int64), np.empty(size)
+    dx, dy = np.empty(size), np.empty(size)
+    R = float(model.cfg.range_max)
+    n = _near(X, P, R, (R * R) * (1.0 + 1e-9), k, dist, dx, dy)
+    return k[:n], dist[:n], dx[:n], dy[:n]
+
+
+@_jit.njit
+def _batch_stats(
+    p: np.ndarray,
+    floor: float,
+    W: np.ndarray,
+    floored: np.ndarray,
+    ll: np.ndarray,
+    pred: np.ndarray,
+) -> None:
+    """What ``ParticleFilter.update`` reads of a batch's ``p : (N, M)`` with weights ``W :
+    (N,)``: whether each measurement is at or below ``floor`` for every particle (``floored :
+    (M,)``), each particle's sum of log max(p, floor) (``ll : (N,)``, left to right) and the
+    predictive sum_n W_n p_nm (``pred : (M,)``)."""
+    N, M = p.shape
+    for m in range(M):
+        floored[m] = True
+        pred[m] = 0.0
+    for n in range(N):
+        acc = 0.0
+        for m in range(M):
+            v = p[n, m]
+            if not v <= floor:
+                floored[m] = False
+            acc += math.log(max(v, floor))
+            pred[m] += W[n] * v
+        ll[n] = acc
+
+
+def batch_prob(model, X, poses, outcomes, floor: float, W: np.ndarray):
+    """:func:`pair_prob` and, from it in one more loop, whether each measurement is floored
+    for every particle ``(M,)``, the log-likelihood of the batch ``(N,)`` and the predictive
+    probability of each measurement ``(M,)`` under the weights ``W : (N,)``."""
+    p = pair_prob(model, X, poses, outcomes)
+    N, M = p.shape
+    floored, ll, pred = np.empty(M, dtype=np.bool_), np.empty(N), np.empty(M)
+    _batch_stats(p, float(floor), np.ascontiguousarray(W, dtype=float), floored, ll, pred)
+    return p, floored, ll, pred
+
+
+@_jit.njit
+def ess_line(lw: np.ndarray, ll: np.ndarray, c: float, hi: float, thr: float, n_iter: int) -> float:
+    """The fusion's effective sample size in one loop: of the log-weights ``lw + c ll``
+    (``n_iter = 0``), or (``n_iter > 0``) the lower end after ``n_iter`` bisection steps on
+    (0, ``hi``] for ESS(lw + delta ll) >= ``thr`` (``ParticleFilter._bisect``). Each ESS is
+    ``resampling.ess_of``'s operations with the C library's exp and its sums left to right:
+    within a few ulps of numpy's, so a bisection step turns the other way only where the ESS
+    is that close to ``thr``."""
+    N = lw.size
+    a = np.empty(N)
+    lo = 0.0
+    for _ in range(max(n_iter, 1)):
+        mid = c if n_iter == 0 else 0.5 * (lo + hi)
+        top = -np.inf
+        for n in range(N):
+            a[n] = lw[n] + mid * ll[n] if mid != 0.0 else lw[n]  # (0 x -inf is NaN)
+            top = max(top, a[n])
+        s1, s2 = 0.0, 0.0
+        for n in range(N):
+            w = math.exp(a[n] - top)
+            s1 += w
+            s2 += w * w
+        ess = s1 * s1 / s2
+        if n_iter == 0:
+            return ess
+        if ess >= thr:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
 def _constants(model, floor: float) -> np.ndarray:
     """``par`` of :func:`_kernel` for ``model`` and ``floor`` (cached on the model)."""
     cache = model.__dict__.setdefault("_fusion_par", {})
@@ -178,6 +336,15 @@ def _constants(model, floor: float) -> np.ndarray:
         )
         cache[floor] = par
     return par
+
+
+def _G_table(model) -> np.ndarray:
+    """The model's G table for the kernel, ``(n, 2)``: ``_Gx[i]`` and ``_dGx[i]`` in one row,
+    so an interpolation reads one cache line, not two (cached on the model)."""
+    GdG = model.__dict__.get("_fusion_G")
+    if GdG is None:
+        GdG = model._fusion_G = np.column_stack([model._Gx[:-1], model._dGx])
+    return GdG
 
 
 def _cells(model, outcomes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -206,7 +373,7 @@ def pair_prob(model, X: np.ndarray, poses: np.ndarray, outcomes: np.ndarray) -> 
     alive = np.ones(N, dtype=np.bool_)
     chunks = np.array([[0, M]])
     par = _constants(model, 0.0)
-    _kernel(X, P, cells, det, chunks, one, par, model._Gx, model._dGx, out, one, alive)
+    _kernel(X, P, cells, det, chunks, one, par, _G_table(model), out, one, alive)
     return out
 
 
@@ -239,7 +406,7 @@ def pair_loglik(
     ll = np.zeros(N)
     alive = np.ones(N, dtype=np.bool_)
     par = _constants(model, floor)
-    _kernel(X, P, cells, det, ch, tt, par, model._Gx, model._dGx, np.empty((0, 0)), ll, alive)
+    _kernel(X, P, cells, det, ch, tt, par, _G_table(model), np.empty((0, 0)), ll, alive)
     return ll, alive
 
 
@@ -252,4 +419,9 @@ def warm(model) -> None:
     its first fusion, on a deadline (the filter calls this when it is built)."""
     if not _warm:
         pair_loglik(model, np.zeros((1, 3)) + 1.0, np.zeros((1, 3)), np.zeros(1, np.int64), 0.0)
+        in_range(model, np.zeros((1, 3)) + 1.0, np.zeros((1, 3)))
+        ess_line(np.zeros(2), np.zeros(2), 0.0, 1.0, 1.0, 1)
+        batch_prob(
+            model, np.zeros((1, 3)) + 1.0, np.zeros((1, 3)), np.zeros(1, np.int64), 0.0, np.ones(1)
+        )
         _warm.append(True)
