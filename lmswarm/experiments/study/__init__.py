@@ -68,6 +68,7 @@ def __getattr__(name: str) -> Any:
         return report_rows
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
+
 __all__ = [
     "FACTORS",
     "REFERENCES",
