@@ -1,5 +1,6 @@
 """Test-suite settings: Hypothesis writes nothing into the checkout; the compiled kernels are
-in numba's disk cache before the first test.
+in numba's disk cache before the first test; the processes the tests start take Ctrl-C as at a
+terminal.
 
 No example database (``database=None``: every run draws the examples of its own seed), and
 Hypothesis's other caches (e.g. the constants it collects from the source) go to a temporary
@@ -8,6 +9,7 @@ folder removed when the session ends, so no ``.hypothesis/`` folder appears.
 
 from __future__ import annotations
 
+import signal
 import tempfile
 
 from hypothesis import settings
@@ -27,6 +29,11 @@ def pytest_sessionstart(session) -> None:
     from lmswarm.config import Scenario
 
     warm_kernels(Scenario())
+    # A suite started as a background job (`pytest &`) has SIGINT ignored, which its children
+    # inherit through exec, and Python keeps an ignored SIGINT ignored: the tests that press
+    # Ctrl-C on a child would see it ignored. A handled signal is reset to the default on exec.
+    if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def pytest_unconfigure(config) -> None:
