@@ -11,7 +11,8 @@ Arms (one run per arm, rate and seed; ``--seed s`` is ``simulate(scenario, s)``)
 * ``tcp`` / ``udp``: the world and agents 0, 1 in one namespace, agents 2, 3 in another
   (``benchmarks/netns_radio.py``), the control plane on its own uncapped veth pair, the radio
   plane on a second pair with a kernel ``tbf`` at the rate on both ends; the radio plane over
-  Zenoh TCP or UDP unicast.
+  Zenoh TCP or UDP unicast; ``mcast``: the same over UDP multicast (one group on the radio
+  pair, one datagram per packet for all receivers).
 
 Every process run is paced in real time (``--pace realtime --period 2``) and the simulator
 runs with ``timing.tick_s = 2``, so a bit/s means the same bits per tick in every arm. The
@@ -59,7 +60,9 @@ from agents.commands import CLI
 
 RATES = (0.0, 250.0, 1000.0, 5000.0, 20000.0)  # 0: no cap (the reference of each arm)
 SEEDS = (0, 1, 2, 3, 4)
-ARMS = ("sim", "sim-tcp-eq", "sim-udp-eq", "emu", "tcp", "udp")
+ARMS = ("sim", "sim-tcp-eq", "sim-udp-eq", "emu", "tcp", "udp", "mcast")
+#: the real arms and the radio transport each runs (netns_radio.Sides.commands)
+REAL = {"tcp": "tcp", "udp": "udp", "mcast": "multicast"}
 STEPS, AGENTS = 100, 4
 #: the tick period, s: the world's realtime period and the simulator's timing.tick_s (2 s: on
 #: the shared 2-core machine a 1 s period ran late, about 2.1 s a tick, and agents skipped ticks)
@@ -219,8 +222,8 @@ def run_one(arm: str, rate: float, seed: int, tag: str, runs: Path | None = None
         res = _sim_child(emu_rate, seed)
     elif arm == "emu":
         res, emu_rate = run_emu(rate, seed, tag), rate
-    elif arm in ("tcp", "udp"):
-        res, emu_rate = run_real(rate, seed, arm, tag), None
+    elif arm in REAL:
+        res, emu_rate = run_real(rate, seed, REAL[arm], tag), None
     else:
         raise ValueError(arm)
     return {
@@ -439,7 +442,7 @@ def cmd_report(a: argparse.Namespace) -> None:
         "| peers' packets fused: mean diff (points) | time to localize: mean diff |"
     ]
     pl += ["|" + "---|" * 8]
-    for real in ("tcp", "udp"):
+    for real in REAL:
         for ref in ("emu", "sim", f"sim-{real}-eq"):
             for r in rates:
                 keys = [s for s in SEEDS if (real, r, s) in by and (ref, r, s) in by]
@@ -506,7 +509,7 @@ def _plot(rows: list[dict], arms: list[str], rates: list[float], path: Path) -> 
         ax.grid(alpha=0.3)
     axes[1].legend(fontsize=8)
     fig.suptitle(
-        "Emulated (sim, emu) against real tbf (tcp, udp) rate caps, 4 agents, 5 seeds"
+        "Emulated (sim, emu) against real tbf (tcp, udp, mcast) rate caps, 4 agents"
         " (no point: no real run started)"
     )
     fig.tight_layout()
