@@ -72,9 +72,10 @@ OVERHEAD, LIMIT = 28, 4  # the emulated cap: UDP/IPv4 header bytes per packet, q
 TBF_BURST, TBF_LATENCY = "2kb", "50ms"
 RADIUS = 10.0  # time to localize: the RMSE stays within this from then on
 #: radio-plane bytes on the wire per agent and tick (side B's veth tx_bytes over 2 agents and
-#: 101 ticks) of the uncapped real runs (rate 0) at a 1 s tick; used until this study's own
-#: uncapped runs are in ``runs.jsonl`` (:func:`measured_wire`)
-WIRE_PER_AGENT_TICK = {"tcp": 1368.0, "udp": 560.0}
+#: 101 ticks) of the uncapped real runs (rate 0) at the 2 s tick and the 10 s radio lease
+#: (2026-12-21, seed 0); used until this study's own uncapped runs are in ``runs.jsonl``
+#: (:func:`measured_wire`)
+WIRE_PER_AGENT_TICK = {"tcp": 330.0, "udp": 219.0, "mcast": 184.0}
 PSI_BYTES = 39.2  # the swarm's Psi payload per packet (authenticated; the summary's figure)
 
 
