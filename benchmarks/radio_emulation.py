@@ -385,6 +385,9 @@ def cmd_report(a: argparse.Namespace) -> None:
     from lmswarm.experiments.stats import mean_interval, paired
 
     runs = [json.loads(x) for x in (a.out / "runs.jsonl").read_text().splitlines() if x.strip()]
+    # one row per (arm, rate, seed): a run done again (after a driver's error) replaces it
+    last = {(r["arm"], float(r["rate_bps"]), int(r["seed"])): r for r in runs}
+    runs = list(last.values())
     rows = [metrics(r) for r in runs]
     rows.sort(key=lambda d: (ARMS.index(d["arm"]), d["rate_bps"], d["seed"]))
     a.to.mkdir(parents=True, exist_ok=True)

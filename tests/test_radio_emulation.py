@@ -54,3 +54,13 @@ def test_the_report_pairs_the_arms_by_seed(tmp_path):
 def test_the_overhead_factor_is_the_real_air_time_over_the_emulated():
     # 2 agents share the real cap, each 67 B a tick on it: as much as one emulated packet each
     assert study.overhead_factor(study.PSI_BYTES + study.OVERHEAD) == pytest.approx(2.0)
+
+
+def test_a_run_done_again_replaces_the_first(tmp_path):
+    first = {"arm": "tcp", "rate_bps": 1000.0, "seed": 0, "status": "error", "reason": "x"}
+    runs = [first, _run("tcp", 0, 3.0, 150)]
+    (tmp_path / "runs.jsonl").write_text("".join(json.dumps(r) + "\n" for r in runs))
+    study.cmd_report(argparse.Namespace(out=tmp_path, to=tmp_path / "rep"))
+    with (tmp_path / "rep" / "replicates.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert [(r["arm"], r["status"]) for r in rows] == [("tcp", "completed")]
