@@ -521,6 +521,72 @@ def _plot(rows: list[dict], arms: list[str], rates: list[float], path: Path) -> 
     plt.close(fig)
 
 
+# -- the multicast flood (docs/radio.md, "Bytes per plane") --------------------------------------
+#: one bare member of a multicast radio group: the agents' config and their two subscribers on
+#: the group (written in the member's own way with ``distinct``), a 40 B best-effort put every
+#: ``period``; prints how many samples it sent and received (its own included)
+MEMBER = """
+import sys, time, zenoh
+from agents.zconf import RADIO_LEASE_MS, make_config
+i, period, dur = int(sys.argv[1]), float(sys.argv[2]), float(sys.argv[3])
+distinct, swarm = sys.argv[4] == "1", "lmswarm/radio"
+# the same keys, written differently per member: different resources in Zenoh's tables
+pre = ([swarm, "lmswarm/radio/**", "lmswarm/**/radio", "**/lmswarm/radio"][i % 4]
+       if distinct else swarm)
+conf = make_config(["udp/224.0.0.224:7490#iface=eth1"], lease_ms=RADIO_LEASE_MS, autoconnect=False)
+got = [0]
+with zenoh.open(conf) as s:
+    s.declare_subscriber(pre + "/psi/*", lambda x: got.__setitem__(0, got[0] + 1))
+    s.declare_subscriber(pre + "/alive/radio/*", lambda x: None)
+    pub = s.declare_publisher(f"{swarm}/psi/{i}", congestion_control=zenoh.CongestionControl.DROP,
+                              express=True, reliability=zenoh.Reliability.BEST_EFFORT)
+    t0, n = time.monotonic(), 0
+    while time.monotonic() - t0 < dur:
+        pub.put(bytes(40))
+        n += 1
+        time.sleep(period)
+print(n, got[0], flush=True)
+"""
+
+
+def cmd_flood(a: argparse.Namespace) -> None:
+    """Four bare members (2 per side) on one multicast group across the radio veth pair, under
+    a tbf cap of ``a.cap`` on both ends (none: uncapped); side B's radio veth bytes each
+    second, and what each member sent and received, as one JSON line."""
+    with Sides(split=True, tag=f"lmf{os.getpid() % 100000}") as sides:
+        if a.cap:
+            sides.tbf("radio", a.cap, TBF_LATENCY, both=True, burst=TBF_BURST)
+        argv = [sys.executable, "-c", MEMBER]
+        opts = [str(a.period), str(a.seconds), "1" if a.distinct else "0"]
+        procs = [
+            subprocess.Popen(
+                sides.wrap(sides.side(i, 4), [*argv, str(i), *opts]),
+                stdout=subprocess.PIPE,
+                text=True,
+                cwd=Path(__file__).resolve().parents[1],
+            )
+            for i in range(4)
+        ]
+        per_s, last = [], sides.counters("radio")
+        try:
+            while any(p.poll() is None for p in procs):
+                time.sleep(1.0)
+                c = sides.counters("radio")
+                per_s.append(c["tx_bytes"] - last["tx_bytes"])
+                last = c
+            out = [p.communicate(timeout=10)[0].split() for p in procs]
+        finally:
+            for p in procs:
+                if p.poll() is None:
+                    p.kill()
+                    p.wait()
+    sent = sum(int(o[0]) for o in out if len(o) == 2)
+    got = [int(o[1]) for o in out if len(o) == 2]
+    rec = {"cap": a.cap, "distinct": a.distinct, "sent": sent, "received": got}
+    rec |= {"side_B_tx_bytes_per_s": per_s, "side_B_tx_bytes": int(sum(per_s))}
+    print(json.dumps(rec), flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -533,6 +599,11 @@ def main() -> None:
     m = sub.add_parser("sim", help="one simulator run, as JSON on stdout")
     m.add_argument("--rate", type=float, required=True)
     m.add_argument("--seed", type=int, required=True)
+    f = sub.add_parser("flood", help="four bare members of a multicast group (the flood)")
+    f.add_argument("--cap", default="200kbit", help="tbf rate on the radio pair ('' for none)")
+    f.add_argument("--distinct", action="store_true", help="each member's own key expressions")
+    f.add_argument("--seconds", type=float, default=45.0)
+    f.add_argument("--period", type=float, default=PERIOD)
     p = sub.add_parser("report")
     p.add_argument("out", type=Path)
     p.add_argument("--to", type=Path, required=True)
@@ -540,6 +611,8 @@ def main() -> None:
     if a.cmd == "run":
         with contextlib.suppress(KeyboardInterrupt):
             cmd_run(a)
+    elif a.cmd == "flood":
+        cmd_flood(a)
     elif a.cmd == "sim":
         print(json.dumps(run_sim(a.rate, a.seed)))
     else:
