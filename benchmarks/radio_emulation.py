@@ -11,7 +11,8 @@ Arms (one run per arm, rate and seed; ``--seed s`` is ``simulate(scenario, s)``)
 * ``tcp`` / ``udp``: the world and agents 0, 1 in one namespace, agents 2, 3 in another
   (``benchmarks/netns_radio.py``), the control plane on its own uncapped veth pair, the radio
   plane on a second pair with a kernel ``tbf`` at the rate on both ends; the radio plane over
-  Zenoh TCP or UDP unicast.
+  Zenoh TCP or UDP unicast; ``mcast``: the same over UDP multicast (one group on the radio
+  pair, one datagram per packet for all receivers).
 
 Every process run is paced in real time (``--pace realtime --period 2``) and the simulator
 runs with ``timing.tick_s = 2``, so a bit/s means the same bits per tick in every arm. The
@@ -59,7 +60,9 @@ from agents.commands import CLI
 
 RATES = (0.0, 250.0, 1000.0, 5000.0, 20000.0)  # 0: no cap (the reference of each arm)
 SEEDS = (0, 1, 2, 3, 4)
-ARMS = ("sim", "sim-tcp-eq", "sim-udp-eq", "emu", "tcp", "udp")
+ARMS = ("sim", "sim-tcp-eq", "sim-udp-eq", "emu", "tcp", "udp", "mcast")
+#: the real arms and the radio transport each runs (netns_radio.Sides.commands)
+REAL = {"tcp": "tcp", "udp": "udp", "mcast": "multicast"}
 STEPS, AGENTS = 100, 4
 #: the tick period, s: the world's realtime period and the simulator's timing.tick_s (2 s: on
 #: the shared 2-core machine a 1 s period ran late, about 2.1 s a tick, and agents skipped ticks)
@@ -69,9 +72,10 @@ OVERHEAD, LIMIT = 28, 4  # the emulated cap: UDP/IPv4 header bytes per packet, q
 TBF_BURST, TBF_LATENCY = "2kb", "50ms"
 RADIUS = 10.0  # time to localize: the RMSE stays within this from then on
 #: radio-plane bytes on the wire per agent and tick (side B's veth tx_bytes over 2 agents and
-#: 101 ticks) of the uncapped real runs (rate 0) at a 1 s tick; used until this study's own
-#: uncapped runs are in ``runs.jsonl`` (:func:`measured_wire`)
-WIRE_PER_AGENT_TICK = {"tcp": 1368.0, "udp": 560.0}
+#: 101 ticks) of the uncapped real runs (rate 0) at the 2 s tick and the 10 s radio lease
+#: (2026-12-21, seed 0); used until this study's own uncapped runs are in ``runs.jsonl``
+#: (:func:`measured_wire`)
+WIRE_PER_AGENT_TICK = {"tcp": 330.0, "udp": 219.0, "mcast": 184.0}
 PSI_BYTES = 39.2  # the swarm's Psi payload per packet (authenticated; the summary's figure)
 
 
@@ -219,8 +223,8 @@ def run_one(arm: str, rate: float, seed: int, tag: str, runs: Path | None = None
         res = _sim_child(emu_rate, seed)
     elif arm == "emu":
         res, emu_rate = run_emu(rate, seed, tag), rate
-    elif arm in ("tcp", "udp"):
-        res, emu_rate = run_real(rate, seed, arm, tag), None
+    elif arm in REAL:
+        res, emu_rate = run_real(rate, seed, REAL[arm], tag), None
     else:
         raise ValueError(arm)
     return {
@@ -381,6 +385,9 @@ def cmd_report(a: argparse.Namespace) -> None:
     from lmswarm.experiments.stats import mean_interval, paired
 
     runs = [json.loads(x) for x in (a.out / "runs.jsonl").read_text().splitlines() if x.strip()]
+    # one row per (arm, rate, seed): a run done again (after a driver's error) replaces it
+    last = {(r["arm"], float(r["rate_bps"]), int(r["seed"])): r for r in runs}
+    runs = list(last.values())
     rows = [metrics(r) for r in runs]
     rows.sort(key=lambda d: (ARMS.index(d["arm"]), d["rate_bps"], d["seed"]))
     a.to.mkdir(parents=True, exist_ok=True)
@@ -439,7 +446,7 @@ def cmd_report(a: argparse.Namespace) -> None:
         "| peers' packets fused: mean diff (points) | time to localize: mean diff |"
     ]
     pl += ["|" + "---|" * 8]
-    for real in ("tcp", "udp"):
+    for real in REAL:
         for ref in ("emu", "sim", f"sim-{real}-eq"):
             for r in rates:
                 keys = [s for s in SEEDS if (real, r, s) in by and (ref, r, s) in by]
@@ -506,12 +513,78 @@ def _plot(rows: list[dict], arms: list[str], rates: list[float], path: Path) -> 
         ax.grid(alpha=0.3)
     axes[1].legend(fontsize=8)
     fig.suptitle(
-        "Emulated (sim, emu) against real tbf (tcp, udp) rate caps, 4 agents, 5 seeds"
+        "Emulated (sim, emu) against real tbf (tcp, udp, mcast) rate caps, 4 agents"
         " (no point: no real run started)"
     )
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+# -- the multicast flood (docs/radio.md, "Bytes per plane") --------------------------------------
+#: one bare member of a multicast radio group: the agents' config and their two subscribers on
+#: the group (written in the member's own way with ``distinct``), a 40 B best-effort put every
+#: ``period``; prints how many samples it sent and received (its own included)
+MEMBER = """
+import sys, time, zenoh
+from agents.zconf import RADIO_LEASE_MS, make_config
+i, period, dur = int(sys.argv[1]), float(sys.argv[2]), float(sys.argv[3])
+distinct, swarm = sys.argv[4] == "1", "lmswarm/radio"
+# the same keys, written differently per member: different resources in Zenoh's tables
+pre = ([swarm, "lmswarm/radio/**", "lmswarm/**/radio", "**/lmswarm/radio"][i % 4]
+       if distinct else swarm)
+conf = make_config(["udp/224.0.0.224:7490#iface=eth1"], lease_ms=RADIO_LEASE_MS, autoconnect=False)
+got = [0]
+with zenoh.open(conf) as s:
+    s.declare_subscriber(pre + "/psi/*", lambda x: got.__setitem__(0, got[0] + 1))
+    s.declare_subscriber(pre + "/alive/radio/*", lambda x: None)
+    pub = s.declare_publisher(f"{swarm}/psi/{i}", congestion_control=zenoh.CongestionControl.DROP,
+                              express=True, reliability=zenoh.Reliability.BEST_EFFORT)
+    t0, n = time.monotonic(), 0
+    while time.monotonic() - t0 < dur:
+        pub.put(bytes(40))
+        n += 1
+        time.sleep(period)
+print(n, got[0], flush=True)
+"""
+
+
+def cmd_flood(a: argparse.Namespace) -> None:
+    """Four bare members (2 per side) on one multicast group across the radio veth pair, under
+    a tbf cap of ``a.cap`` on both ends (none: uncapped); side B's radio veth bytes each
+    second, and what each member sent and received, as one JSON line."""
+    with Sides(split=True, tag=f"lmf{os.getpid() % 100000}") as sides:
+        if a.cap:
+            sides.tbf("radio", a.cap, TBF_LATENCY, both=True, burst=TBF_BURST)
+        argv = [sys.executable, "-c", MEMBER]
+        opts = [str(a.period), str(a.seconds), "1" if a.distinct else "0"]
+        procs = [
+            subprocess.Popen(
+                sides.wrap(sides.side(i, 4), [*argv, str(i), *opts]),
+                stdout=subprocess.PIPE,
+                text=True,
+                cwd=Path(__file__).resolve().parents[1],
+            )
+            for i in range(4)
+        ]
+        per_s, last = [], sides.counters("radio")
+        try:
+            while any(p.poll() is None for p in procs):
+                time.sleep(1.0)
+                c = sides.counters("radio")
+                per_s.append(c["tx_bytes"] - last["tx_bytes"])
+                last = c
+            out = [p.communicate(timeout=10)[0].split() for p in procs]
+        finally:
+            for p in procs:
+                if p.poll() is None:
+                    p.kill()
+                    p.wait()
+    sent = sum(int(o[0]) for o in out if len(o) == 2)
+    got = [int(o[1]) for o in out if len(o) == 2]
+    rec = {"cap": a.cap, "distinct": a.distinct, "sent": sent, "received": got}
+    rec |= {"side_B_tx_bytes_per_s": per_s, "side_B_tx_bytes": int(sum(per_s))}
+    print(json.dumps(rec), flush=True)
 
 
 def main() -> None:
@@ -526,6 +599,11 @@ def main() -> None:
     m = sub.add_parser("sim", help="one simulator run, as JSON on stdout")
     m.add_argument("--rate", type=float, required=True)
     m.add_argument("--seed", type=int, required=True)
+    f = sub.add_parser("flood", help="four bare members of a multicast group (the flood)")
+    f.add_argument("--cap", default="200kbit", help="tbf rate on the radio pair ('' for none)")
+    f.add_argument("--distinct", action="store_true", help="each member's own key expressions")
+    f.add_argument("--seconds", type=float, default=45.0)
+    f.add_argument("--period", type=float, default=PERIOD)
     p = sub.add_parser("report")
     p.add_argument("out", type=Path)
     p.add_argument("--to", type=Path, required=True)
@@ -533,6 +611,8 @@ def main() -> None:
     if a.cmd == "run":
         with contextlib.suppress(KeyboardInterrupt):
             cmd_run(a)
+    elif a.cmd == "flood":
+        cmd_flood(a)
     elif a.cmd == "sim":
         print(json.dumps(run_sim(a.rate, a.seed)))
     else:
