@@ -167,7 +167,7 @@ class AgentProcess:
         self.peers: set[int] = set()
         self.radio_peers: set[int] = set()  # peers whose radio token this agent sees
         self.subs = [
-            self.r.declare_subscriber(P.key(swarm, "psi", "*"), self._on_psi),
+            self.r.declare_subscriber(self._sub_key("psi", "*"), self._on_psi),
             session.declare_subscriber(P.key(swarm, "tick"), self._on_tick),
             session.liveliness().declare_subscriber(
                 P.key(swarm, "alive", "agent", "*"), self._on_alive, history=True
@@ -194,7 +194,17 @@ class AgentProcess:
             self.subs.append(
                 self.r.liveliness().declare_subscriber(ke, self._on_radio_alive, history=True)
             )
-        self.subs.append(self.r.declare_subscriber(ke, self._on_radio_hi))
+        self.subs.append(
+            self.r.declare_subscriber(self._sub_key("alive", "radio", "*"), self._on_radio_hi)
+        )
+
+    def _sub_key(self, *parts: object) -> str:
+        """The key expression this agent subscribes ``key(swarm, *parts)`` with on the radio
+        plane: over multicast in a spelling of its own (`protocol.spelled`: Zenoh's
+        declarations loop in a multicast group among subscribers of one resource)."""
+        if self.multicast:
+            return P.spelled(self.swarm, *parts, way=self.id)
+        return P.key(self.swarm, *parts)
 
     # Zenoh callbacks: never block, never raise; hand over to the main loop
     def _on_psi(self, sample: zenoh.Sample) -> None:
@@ -207,7 +217,7 @@ class AgentProcess:
         if sender == self.id:  # our own packets come back from the session
             return
         c = self.pre  # written by this callback only (one at a time per subscriber)
-        if sender is None:
+        if sender is None or ke != P.key(self.swarm, "psi", sender):  # a spelling's extra keys
             c["foreign"] += 1
             return
         data = sample.payload.to_bytes()
@@ -244,8 +254,9 @@ class AgentProcess:
                 self.radio_peers.add(j)
 
     def _on_radio_hi(self, sample: zenoh.Sample) -> None:
-        j = P.agent_id_from_key(str(sample.key_expr), self.n)
-        if j is not None and j != self.id:
+        ke = str(sample.key_expr)
+        j = P.agent_id_from_key(ke, self.n)
+        if j is not None and j != self.id and ke == P.key(self.swarm, "alive", "radio", j):
             self.radio_peers.add(j)
 
     def _seen_peers(self) -> int:

@@ -61,6 +61,30 @@ def key(swarm: str, *parts: object) -> str:
     return "/".join(["lmswarm", swarm, *(str(p) for p in parts)])
 
 
+#: distinct spellings of one key expression (`spelled`); agents past this many share them
+SPELLINGS = 16
+
+
+def spelled(swarm: str, *parts: object, way: int = 0) -> str:
+    """``key(swarm, *parts)`` (whose last part is ``*``) written in its ``way``-th of
+    `SPELLINGS` ways (``way`` modulo `SPELLINGS`): ``**`` inserted before each of its first
+    three chunks and after its last as the bits of ``way`` pick (way 0 is ``key`` itself).
+    Every spelling matches the keys ``key`` names (and some with more chunks, which the
+    subscriber checks away); Zenoh keeps each as a resource of its own. On a multicast
+    session Zenoh 1.10 echoes a subscriber declaration back into the group when the receiver
+    has a subscriber on the same resource, without end (docs/radio.md, "The multicast
+    flood"): each agent subscribing in its own spelling breaks the loop."""
+    chunks = ["lmswarm", swarm, *(str(p) for p in parts)]
+    way %= SPELLINGS
+    out: list[str] = []
+    for g, c in enumerate(chunks[:3]):  # before lmswarm, the swarm and the next chunk
+        out.extend(["**", c] if way >> g & 1 else [c])
+    out.extend(chunks[3:])
+    if way >> 3 & 1:
+        out.append("**")  # after the last: ``.../*/**`` (Zenoh's canonical ``**/*``)
+    return "/".join(out)
+
+
 def agent_id_from_key(k: str, n: int = MAX_AGENTS) -> int | None:
     """The trailing agent id of a key expression if it is a canonical integer in 0..n-1."""
     tail = str(k).rsplit("/", 1)[-1]

@@ -91,9 +91,13 @@ def test_a_radio_outage_leaves_everyone_in_the_run():
     [
         "tcp",
         "udp",
-        # not strict: some multicast runs flood the group with datagrams our code does not
-        # send, or lose a far peer whole (docs/radio.md): 1 of 3 clean-clone CI runs failed
-        pytest.param("multicast", marks=pytest.mark.xfail(reason="multicast radio unreliable")),
+        # not strict: Zenoh's subscriber declarations looped in the group (docs/radio.md, "The
+        # multicast flood") and 1 of 3 clean-clone CI runs failed; since each agent subscribes
+        # in a spelling of its own it passed every time (session 8), kept non-strict until
+        # it has passed in more CI runs
+        pytest.param(
+            "multicast", marks=pytest.mark.xfail(reason="multicast radio: flood fixed lately")
+        ),
     ],
 )
 def test_a_20_kbit_radio_link_starts_and_finishes(radio):

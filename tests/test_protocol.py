@@ -153,3 +153,26 @@ def test_swarm_names_and_agent_keys():
     assert P.agent_id_from_key("lmswarm/s/psi/3", 4) == 3
     for k in ("lmswarm/s/psi/4", "lmswarm/s/psi/03", "lmswarm/s/psi/x", "lmswarm/s/psi/-1"):
         assert P.agent_id_from_key(k, 4) is None
+
+
+def test_each_spelling_of_a_subscription_names_the_same_keys():
+    """The multicast radio plane's subscriptions: every agent's spelling is its own resource
+    (a distinct canonical key expression) and matches exactly the swarm's keys of that kind
+    among the ones agents put (the subscriber checks the rest away)."""
+    import zenoh
+
+    from agents.protocol import SPELLINGS, key, spelled
+
+    for parts in (("psi", "*"), ("alive", "radio", "*")):
+        ways = [spelled("s", *parts, way=w) for w in range(SPELLINGS)]
+        assert ways[0] == key("s", *parts)
+        assert len(set(ways)) == SPELLINGS
+        assert spelled("s", *parts, way=SPELLINGS + 3) == ways[3]
+        head = parts[:-1]
+        for w in ways:
+            ke = zenoh.KeyExpr(w)
+            assert str(ke) == w  # already canonical
+            for j in (0, 7, 255):
+                assert ke.intersects(zenoh.KeyExpr(key("s", *head, j)))
+                assert not ke.intersects(zenoh.KeyExpr(key("t", *head, j)))  # another swarm
+            assert not ke.intersects(zenoh.KeyExpr(key("s", "report", 1)))
