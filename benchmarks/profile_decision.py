@@ -15,10 +15,11 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import time
 
 for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_v, "1")
+
+from profile_replicate import _timed, clock  # noqa: E402  (this folder's: the same counters)
 
 from lmswarm import _jit  # noqa: E402
 from lmswarm.config import Scenario  # noqa: E402
@@ -26,8 +27,6 @@ from lmswarm.core import agent as agent_mod  # noqa: E402
 from lmswarm.model import seeker  # noqa: E402
 from lmswarm.planning import horizon, information, methods  # noqa: E402
 from lmswarm.sim.simulator import simulate  # noqa: E402
-
-clock = time.thread_time
 
 #: (owner, attribute, part): the parts timed, outermost first
 PARTS = [
@@ -50,18 +49,6 @@ for _name in ("_rb_prepare", "_rb_draws", "_rb_nodes"):  # the compiled path's s
         PARTS.append((information, _name, f"rb: {_name}"))
 
 
-def _timed(fn, acc: dict, cnt: dict, key: str):
-    def wrapped(*a, **k):
-        c0 = clock()
-        try:
-            return fn(*a, **k)
-        finally:
-            acc[key] += clock() - c0
-            cnt[key] += 1
-
-    return wrapped
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--seeds", type=int, nargs="*", default=[0, 1, 2, 3])
@@ -76,7 +63,7 @@ def main() -> None:
     cnt = {p: 0 for *_, p in PARTS}
     saved = [(o, n, getattr(o, n)) for o, n, _ in PARTS]
     for o, n, p in PARTS:
-        setattr(o, n, _timed(getattr(o, n), acc, cnt, p))
+        setattr(o, n, _timed(getattr(o, n), acc, p, cnt))
     c0 = clock()
     try:
         for seed in a.seeds:

@@ -50,13 +50,17 @@ except ImportError:  # before the package split
 clock = time.thread_time
 
 
-def _timed(fn, acc: dict, key: str):
+def _timed(fn, acc: dict, key: str, cnt: dict | None = None):
+    """``fn`` with its thread CPU time added to ``acc[key]`` (and its calls to ``cnt[key]``)."""
+
     def wrapped(*a, **k):
         c0 = clock()
         try:
             return fn(*a, **k)
         finally:
             acc[key] += clock() - c0
+            if cnt is not None:
+                cnt[key] += 1
 
     return wrapped
 

@@ -21,15 +21,15 @@ SK = SeekerModel(SC.seeker, SC.quantizer, SC.prior)
 NONE = np.empty((0, 3))
 
 
-def _belief(seed: int, steps: int = 5):
+def _belief(seed: int, steps: int = 5, sc: Scenario = SC, model: SeekerModel = SK):
     """A partly informed belief and the agent's state, from a few seeded measurements."""
     rng = np.random.default_rng(seed)
-    pf = ParticleFilter(SK, SC.filter, SC.prior, SC.dynamics.area, rng)
+    pf = ParticleFilter(model, sc.filter, sc.prior, sc.dynamics.area, rng)
     r = np.array([300.0, 300.0, 22.3])
     s = np.array([rng.uniform(-200, 600), rng.uniform(-200, 600), rng.uniform(-3, 3), 200.0])
     for _ in range(steps):
-        s = rollout(s, np.array([[rng.integers(3)]]), SC.dynamics)[0, 0]
-        pf.update(s[None, :3], [SK.quantize(SK.sample(rng, s[:3], r), s[2])])
+        s = rollout(s, np.array([[rng.integers(3)]]), sc.dynamics)[0, 0]
+        pf.update(s[None, :3], [model.quantize(model.sample(rng, s[:3], r), s[2])])
     return pf.X, pf.W, s
 
 

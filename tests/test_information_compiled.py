@@ -24,12 +24,12 @@ import pytest
 
 from lmswarm import _jit
 from lmswarm.config import Scenario
-from lmswarm.estimation.filter import ParticleFilter
 from lmswarm.model.dynamics import all_sequences, rollout
 from lmswarm.model.seeker import CellTables, SeekerModel
 from lmswarm.planning import information
 from lmswarm.planning.horizon import with_tail
 from lmswarm.planning.information import rb_information
+from tests.test_information import _belief
 
 needs_numba = pytest.mark.skipif(
     not _jit.available(), reason='numba is not installed (pip install "lmswarm[fast]")'
@@ -38,18 +38,6 @@ needs_numba = pytest.mark.skipif(
 
 def _scenario(bits: int) -> Scenario:
     return Scenario().replace(filter={"particles": 200}, quantizer={"bits": bits})
-
-
-def _belief(sc: Scenario, model: SeekerModel, seed: int, steps: int = 5):
-    """A partly informed belief and the agent's state, from a few seeded measurements."""
-    rng = np.random.default_rng(seed)
-    pf = ParticleFilter(model, sc.filter, sc.prior, sc.dynamics.area, rng)
-    r = np.array([300.0, 300.0, 22.3])
-    s = np.array([rng.uniform(-200, 600), rng.uniform(-200, 600), rng.uniform(-3, 3), 200.0])
-    for _ in range(steps):
-        s = rollout(s, np.array([[rng.integers(3)]]), sc.dynamics)[0, 0]
-        pf.update(s[None, :3], [model.quantize(model.sample(rng, s[:3], r), s[2])])
-    return pf.X, pf.W, s
 
 
 class _Float64Tables(CellTables):
@@ -87,7 +75,7 @@ def _normalize_rows64(lw: np.ndarray) -> np.ndarray:
 def _case(bits: int, seed: int, n_fixed: int, tail: int):
     sc = _scenario(bits)
     model = SeekerModel(sc.seeker, sc.quantizer, sc.prior)
-    X, W, s = _belief(sc, model, seed)
+    X, W, s = _belief(seed, sc=sc, model=model)
     A = all_sequences(3)
     keys, states = with_tail(A, rollout(s, A, sc.dynamics), tail, sc.dynamics)
     rng = np.random.default_rng(seed)

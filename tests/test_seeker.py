@@ -407,18 +407,27 @@ def test_locate_in_range_only_reads_what_the_dense_form_reads(monkeypatch):
     """CellTables.locate computing only the pairs in range: the same rows i everywhere, the
     same j where i is not the zero row, and so the same rows, likelihoods, no-detection
     probabilities and draws, bit for bit."""
-    from lmswarm.model import seeker
-
     model, _ = make_model()
     tab = model.tables()
     rng = np.random.default_rng(7)
     X = np.column_stack([rng.uniform(-1000, 1000, (200, 2)), rng.uniform(5, 100, 200)])
     poses = np.column_stack([rng.uniform(-1000, 1000, (27, 2)), rng.uniform(-np.pi, np.pi, 27)])
+    assert_locate_paths_agree(tab, X, poses, rng, monkeypatch, share=(0.0, 0.6))
+
+
+def assert_locate_paths_agree(tab, X, poses, rng, monkeypatch, share) -> None:
+    """``tab.locate`` of ``X`` at ``poses`` on its in-range-only path and on the dense form
+    (``_SPARSE_MIN`` forced either way): the same rows i everywhere, the same j where i is not
+    the zero row, and so the same rows, likelihoods, no-detection probabilities, draws and
+    information, bit for bit; the share of pairs in range lies in the open interval
+    ``share``."""
+    from lmswarm.model import seeker
+    from lmswarm.planning.information import _information
+
     anc, U = rng.integers(0, 200, 16), rng.random((27, 16, 3))
     out = []
     for sparse in (False, True):
         monkeypatch.setattr(seeker, "_SPARSE_MIN", 0 if sparse else 10**12)
-        monkeypatch.setattr(seeker, "_SPARSE_SHARE", 1.0)
         loc = tab.locate(X, poses)
         z = tab.sample(loc, anc, U)
         out.append(
@@ -427,7 +436,7 @@ def test_locate_in_range_only_reads_what_the_dense_form_reads(monkeypatch):
     (dense, *rest_d), (sparse, *rest_s) = out
     np.testing.assert_array_equal(sparse.i, dense.i)
     inr = dense.i < tab._zero
-    assert 0 < inr.mean() < 0.6
+    assert share[0] < inr.mean() < share[1]
     np.testing.assert_array_equal(sparse.j[inr], dense.j[inr])
     (rows_d, nd_d, z_d, lik_d), (rows_s, nd_s, z_s, lik_s) = rest_d, rest_s
     np.testing.assert_array_equal(rows_s[1][inr], rows_d[1][inr])  # Pb, read only in range
@@ -438,8 +447,6 @@ def test_locate_in_range_only_reads_what_the_dense_form_reads(monkeypatch):
     ):
         np.testing.assert_array_equal(x, y)
     # and the planner's information from them: the out-of-range Pb rows meet zero Pr rows
-    from lmswarm.planning.information import _information
-
     W = rng.random((27, 16, 200)).astype(np.float32)
     cols = tab.reached(dense)
     info = [_information(W, *r, tab.wr[cols], tab.wb) for r in (rows_d, rows_s)]
