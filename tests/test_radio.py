@@ -23,17 +23,22 @@ pytestmark = pytest.mark.zenoh
 ARGS = ["--steps", "8", "--particles", "60", "--seed", "0"]
 
 
-def _swarm(tmp_path, radio: str) -> dict:
-    out = tmp_path / radio
+def _run(out: Path, *flags: str) -> tuple[subprocess.CompletedProcess, dict]:
+    """``lmswarm swarm`` of 3 agents (``ARGS``) with ``flags`` into ``out``: the finished
+    process (exit 0) and its summary."""
     r = subprocess.run(
-        [*CLI, "swarm", "--agents", "3", *ARGS, "--radio", radio, "--quiet", "--out", str(out)],
+        [*CLI, "swarm", "--agents", "3", *ARGS, *flags, "--quiet", "--out", str(out)],
         capture_output=True,
         text=True,
         timeout=120,
         check=False,
     )
     assert r.returncode == 0, r.stderr
-    s = json.loads((out / "summary.json").read_text())
+    return r, json.loads((out / "summary.json").read_text())
+
+
+def _swarm(tmp_path, radio: str) -> dict:
+    r, s = _run(tmp_path / radio, "--radio", radio)
     assert s["status"] == "completed" and math.isfinite(s["rmse"])
     assert "per agent and tick: " in r.stdout
     return s
@@ -261,15 +266,7 @@ def test_a_swarm_at_a_longer_lease_ends_with_every_final_cloud(tmp_path):
     import numpy as np
 
     out = tmp_path / "lease"
-    r = subprocess.run(
-        [*CLI, "swarm", "--agents", "3", *ARGS, "--lease", "3", "--quiet", "--out", str(out)],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=False,
-    )
-    assert r.returncode == 0, r.stderr
-    s = json.loads((out / "summary.json").read_text())
+    _, s = _run(out, "--lease", "3")
     assert s["status"] == "completed" and s["reason"] == "" and s["unfinished_agents"] == []
     assert s["cloud_wait"]["missing"] == [] and s["cloud_pieces"] == 3 * 2
     with np.load(out / "result.npz") as z:

@@ -91,7 +91,7 @@ import numpy as np
 from lmswarm import _jit
 from lmswarm.config import DynamicsConfig, SeekerConfig, check
 from lmswarm.model.dynamics import inside, step, turn_circle_fits
-from lmswarm.planning.coverage_kernel import _SPAN
+from lmswarm.planning.coverage_kernel import _SPAN, footprint_mode
 
 #: the paper's offset of the route end from the estimated emitter position (section 5.2.2)
 END_OFFSET = (100.0, 100.0)
@@ -203,14 +203,15 @@ def _pose_terms(poses: np.ndarray, centres: np.ndarray, side: float, seeker: See
     Rg = seeker.range_max / side
     fov = seeker.fov
     j0 = np.ceil(v - Rg)  # first row within Rg
-    if fov >= math.pi:
+    mode = footprint_mode(fov)
+    if mode == 0:
         return u, v, j0, np.zeros(u.shape + (6,)), 0, Rg
     # H1 = {cross(e(phi - fov), d) >= 0}: dx >= k dy when sin(phi - fov) < 0
     k1, l1, h1 = _bound(phi - fov, lower_if_sin_positive=False)
     # H2 = {cross(d, e(phi + fov)) >= 0}: dx >= k dy when sin(phi + fov) > 0
     k2, l2, h2 = _bound(phi + fov, lower_if_sin_positive=True)
     cut = np.stack([k1, l1, h1, k2, l2, h2], axis=-1)
-    return u, v, j0, cut, 1 if fov <= 0.5 * math.pi else 2, Rg
+    return u, v, j0, cut, mode, Rg
 
 
 def _row_masks(poses: np.ndarray, centres: np.ndarray, side: float, seeker: SeekerConfig):

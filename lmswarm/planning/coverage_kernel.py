@@ -30,7 +30,7 @@ import numpy as np
 
 from lmswarm import _jit
 
-__all__ = ["covered_counts", "repair", "warm"]
+__all__ = ["covered_counts", "footprint_mode", "repair", "warm"]
 
 #: (1 << k) - 1 for k = 0..64: masks of the k lowest bits
 _LOW = np.array([(1 << k) - 1 for k in range(65)], dtype=np.uint64)
@@ -82,10 +82,7 @@ def _kernel(  # noqa: PLR0912, PLR0915 (one loop, numba compiles it whole)
                 s2 = 1e-12 if abs(s2) < 1e-12 else s2
                 k2 = trig[3, b, p] / s2
                 l2, h2 = (0.0, np.inf) if s2 > 0 else (-np.inf, 0.0)  # lower iff sin > 0
-            r0, r1 = 0, m  # the window's rows inside the grid
-            r0 = max(r0, int(-j0)) if j0 < 0.0 else r0
-            r1 = min(r1, int(n - j0)) if j0 + m > n else r1
-            for r in range(r0, r1):
+            for r in range(max(0, int(-j0)), min(m, int(n - j0))):  # the rows inside the grid
                 row = j0 + r
                 dy = base + r
                 hh = RR - dy * dy
@@ -128,11 +125,17 @@ def _kernel(  # noqa: PLR0912, PLR0915 (one loop, numba compiles it whole)
         out[b] = total
 
 
+def footprint_mode(fov: float) -> int:
+    """How the footprint of half-angle ``fov`` cuts a row: 0 the full disc (fov >= 180
+    degrees), 1 the disc and both half-planes (fov <= 90), 2 the disc and either."""
+    return 0 if fov >= math.pi else (1 if fov <= 0.5 * math.pi else 2)
+
+
 def covered_counts(
     poses: np.ndarray, c0: float, side: float, fov: float, Rg: float, n: int
 ) -> np.ndarray:
     """Covered cells ``(B,)`` int64 of ``poses : (B, M, >=3)`` (the arguments of `_kernel`)."""
-    mode = 0 if fov >= math.pi else (1 if fov <= 0.5 * math.pi else 2)
+    mode = footprint_mode(fov)
     out = np.empty(poses.shape[0], dtype=np.int64)
     m = math.floor(2.0 * Rg) + 1
     P = np.ascontiguousarray(poses, dtype=float)
