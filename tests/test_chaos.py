@@ -258,7 +258,13 @@ def _hostile_round(a: Attacker, rng: np.random.Generator, nonce: bytes, k: int) 
     a.put(P.key(sw, "psi", "01"), codecs[0].encode(forged_psi))
     for i in (0, 2, 7):
         key = P.key(sw, "seeker", i)
-        for payload in (rng.bytes(20), WRONG.seal(key, P.Measure(k, (0.0, 0.0, 0.0)), nonce)):
+        cloud = P.Cloud(i, 0, 2, bytes(24 * P.CLOUD_PIECE), bytes(8 * P.CLOUD_PIECE))
+        for payload in (
+            rng.bytes(20),
+            WRONG.seal(key, P.Measure(k, (0.0, 0.0, 0.0)), nonce),
+            WRONG.seal(key, cloud, nonce),  # a forged piece of a final cloud
+            P.Sealer(None).seal(key, cloud),  # one without a tag
+        ):
             a.s.get(key, lambda _r: None, payload=payload, timeout=0.5)
 
 
