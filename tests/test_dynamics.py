@@ -114,6 +114,46 @@ def test_rollout_matches_repeated_step():
             np.testing.assert_allclose(out[c, t], s, rtol=0, atol=1e-12)
 
 
+def _turn_circle_fits_per_sign(s, cfg):
+    """turn_circle_fits as one turn at a time (its form before both were stacked)."""
+    R, h = cfg.turn_radius, 0.5 * cfg.v * cfg.dt
+    off = R * np.cos(0.5 * cfg.omega * cfg.dt)
+    ok = np.zeros(s.shape[:-1], dtype=bool)
+    for sign in (-1.0, 1.0):
+        th = s[..., 2] + sign * cfg.omega * cfg.dt
+        cx = s[..., 0] + h * np.cos(th) - sign * off * np.sin(th)
+        cy = s[..., 1] + h * np.sin(th) + sign * off * np.cos(th)
+        ok |= (np.abs(cx) + R <= cfg.area) & (np.abs(cy) + R <= cfg.area)
+    return ok
+
+
+_CFG2 = DynamicsConfig(v=12.0, dt=0.5, omega_deg=20.0, c=0.5, d=-3.0)
+
+
+@pytest.mark.parametrize("cfg", [CFG, _CFG2])
+def test_rollout_and_turn_circle_bit_identical_to_stepwise(cfg):
+    """rollout is step applied to the batch T times, bit for bit (the same operations with
+    fewer numpy calls), from one start or one start per candidate, headings at +-pi
+    included; turn_circle_fits is the per-sign formula bit for bit."""
+    rng = np.random.default_rng(5)
+    for trial in range(60):
+        C, T = int(rng.integers(1, 30)), int(rng.integers(1, 7))
+        A = rng.integers(0, 3, (C, T))
+        s = rng.uniform(-cfg.area, cfg.area, (C, 4) if trial % 2 else (4,))
+        edge = rng.choice([-np.pi, np.pi, 0.0, 3.0, -3.0])
+        s[..., 2] = edge if trial % 5 == 0 else s[..., 2] / 100
+        cur, ref = np.broadcast_to(s, (C, 4)), np.empty((C, T, 4))
+        for t in range(T):
+            cur = step(cur, A[:, t], cfg)
+            ref[:, t] = cur
+        out = rollout(s, A, cfg)
+        assert out.flags.c_contiguous and np.array_equal(out, ref)
+        for states in (out[:, -1], out, out[0, 0]):
+            np.testing.assert_array_equal(
+                turn_circle_fits(states, cfg), _turn_circle_fits_per_sign(states, cfg)
+            )
+
+
 @pytest.mark.parametrize("T", [1, 2, 3, 4, 5])
 def test_all_sequences(T):
     A = all_sequences(T)

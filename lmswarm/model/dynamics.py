@@ -40,12 +40,34 @@ def rollout(s: np.ndarray, A: np.ndarray, cfg: DynamicsConfig) -> np.ndarray:
     own start, ``s : (C, 4)``): ``(C, T, 4)``."""
     A = np.atleast_2d(np.asarray(A, dtype=np.int64))
     C, T = A.shape
-    out = np.empty((C, T, 4))
-    cur = np.broadcast_to(np.asarray(s, dtype=float), (C, 4))
+    s0 = np.broadcast_to(np.asarray(s, dtype=float), (C, 4))
+    # :func:`step`'s operations on the same values, with fewer numpy calls: the yaw and fuel
+    # increments of every step at once (elementwise), the states component-major ``(4, T, C)``
+    # so that cos and sin read and write contiguous rows, as they do in step (numpy's SIMD
+    # loops, not its strided fallback), and the pose (x, y) updated as one (2, C) block
+    turn = TURN.take(A.T)  # (T, C)
+    dphi = turn * cfg.omega * cfg.dt
+    dgam = abs(cfg.d) * cfg.dt * np.abs(turn)
+    cdt, two_pi = cfg.c * cfg.dt, 2.0 * np.pi
+    buf = np.empty((4, T, C))
+    prev = s0.T  # (4, C): x, y, phi, gamma
     for t in range(T):  # loop over the horizon only (T <= 6), vectorized over candidates
-        cur = step(cur, A[:, t], cfg)
-        out[:, t] = cur
-    return out
+        cur = buf[:, t]
+        phi = cur[2]
+        np.add(prev[2], dphi[t], out=phi)
+        np.subtract(np.pi, phi, out=phi)  # wrap: pi - (pi - a) % 2 pi
+        np.remainder(phi, two_pi, out=phi)
+        np.subtract(np.pi, phi, out=phi)
+        np.cos(phi, out=cur[0])
+        np.sin(phi, out=cur[1])
+        xy = cur[:2]
+        xy *= cfg.v
+        xy *= cfg.dt
+        xy += prev[:2]  # x + v cos(phi) dt (an IEEE sum is commutative)
+        np.subtract(prev[3], cdt, out=cur[3])
+        cur[3] -= dgam[t]
+        prev = cur
+    return np.ascontiguousarray(buf.transpose(2, 1, 0))
 
 
 @lru_cache(maxsize=16)
@@ -72,13 +94,18 @@ def turn_circle_fits(s: np.ndarray, cfg: DynamicsConfig) -> np.ndarray:
     R = cfg.turn_radius
     h = 0.5 * cfg.v * cfg.dt
     off = R * np.cos(0.5 * cfg.omega * cfg.dt)
-    ok = np.zeros(s.shape[:-1], dtype=bool)
-    for sign in (-1.0, 1.0):
-        th = s[..., 2] + sign * cfg.omega * cfg.dt
-        cx = s[..., 0] + h * np.cos(th) - sign * off * np.sin(th)
-        cy = s[..., 1] + h * np.sin(th) + sign * off * np.cos(th)
-        ok |= (np.abs(cx) + R <= cfg.area) & (np.abs(cy) + R <= cfg.area)
-    return ok
+    s = np.asarray(s, dtype=float)
+    # both turns at once, (2, ...) for sign -1, +1: the same operations as one sign at a time
+    # (cos and sin on each sign's contiguous row, as before, each taken once)
+    sign = np.array([-1.0, 1.0]).reshape((2,) + (1,) * (s.ndim - 1))
+    th = s[..., 2] + sign * cfg.omega * cfg.dt
+    cos, sin = np.empty_like(th), np.empty_like(th)
+    for k in range(2):
+        cos[k], sin[k] = np.cos(th[k]), np.sin(th[k])
+    cx = s[..., 0] + h * cos - sign * off * sin
+    cy = s[..., 1] + h * sin + sign * off * cos
+    fits = (np.abs(cx) + R <= cfg.area) & (np.abs(cy) + R <= cfg.area)
+    return fits[0] | fits[1]
 
 
 def feasible(states: np.ndarray, cfg: DynamicsConfig) -> np.ndarray:
