@@ -442,6 +442,26 @@ class CellTables:
         model = self.model
         if model.silent and poses.shape[0] * len(X) >= _SPARSE_MIN:
             k, dist, dx, dy = model.in_range(X, poses)
+            if _jit.enabled():  # the same values, the elementwise steps in one pass each
+                from lmswarm.model import cell_kernels as ck
+
+                c = model.cfg
+                l1p = np.log1p(ck.gain_ratio(k, dist, X[:, 2], len(X), c.range_max))
+                return Located(
+                    *ck.locate_rows(
+                        k,
+                        l1p,
+                        np.arctan2(dy, dx),
+                        np.ascontiguousarray(poses[:, 2]),
+                        poses.shape[0],
+                        len(X),
+                        c.mu,
+                        _LN10,
+                        self._inv_hm,
+                        self._inv_hd,
+                        self._zero,
+                    )
+                )
             pi, ni = np.divmod(k, len(X))
             i = np.full(poses.shape[0] * len(X), self._zero, dtype=np.int64)
             j = np.zeros(i.size, dtype=np.int64)
@@ -499,6 +519,17 @@ class CellTables:
         of ``loc`` (or the ``nd`` of :meth:`rows`, the same values) when the caller has it.
         """
         model, L = self.model, self.L
+        if _jit.enabled() and nd is None:  # the same values, the elementwise steps compiled
+            from lmswarm.model import cell_kernels as ck
+
+            delta_row, G0_row, G1_row = self._delta_row
+            det, x, y, m, delta = ck.sample_args(
+                loc.i, loc.j, anc, U, self._Rd, self._Bd, self._m_row, self._lo_row,
+                delta_row, G0_row, G1_row,
+            )  # fmt: skip
+            nt, w = ndtri(x), model.G_inverse(y)
+            ca, cb = L / model.rss_max, L / (2 * model.fov)
+            return ck.sample_cells(det, m, nt, w, delta, model.cfg.sigma_rss, ca, model.fov, cb, L)
         a_loc = loc.take((slice(None), anc))
         nd_a = self.no_detection(a_loc) if nd is None else nd.take(anc, axis=1)
         det = U[..., 0] < 1.0 - nd_a
