@@ -114,8 +114,10 @@ def feasible(states: np.ndarray, cfg: DynamicsConfig) -> np.ndarray:
     Safe = every planned position inside the area, fuel never negative, and a turn circle
     from the last state fits inside (`docs/model.md`, "Dynamics").
     """
-    ok = inside(states, cfg).all(axis=1) & (states[..., 3] >= 0).all(axis=1)
-    return ok & turn_circle_fits(states[:, -1], cfg)
+    ok = (np.abs(states[..., :2]) <= cfg.area).all(axis=(1, 2))  # inside, every step
+    ok &= (states[..., 3] >= 0).all(axis=1)
+    ok &= turn_circle_fits(states[:, -1], cfg)
+    return ok
 
 
 def safe_actions(s: np.ndarray, cfg: DynamicsConfig) -> np.ndarray:
