@@ -226,6 +226,21 @@ def _bands(tab: CellTables) -> tuple[np.ndarray, np.ndarray]:
     return lo.astype(np.int64), hi.astype(np.int64)
 
 
+@lru_cache(maxsize=8)
+def _band_table(tab: CellTables) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``tab.RX`` as the kernel reads it: ``RH : (Gm + 1, 3)``, each row's S~, H~ and detection
+    factor, and the rss masses of each row's band (:func:`_bands`) only, one after the other
+    in ``RB`` (row i's mass at node q at ``RB[boff[i] + q]``). The same float32 values; 0.4 of
+    the table's bytes at K = 4 (0.3 at K = 8), so more of what a decision reads stays in the
+    core's cache (the rows are read at scattered m)."""
+    lo, hi = _bands(tab)
+    q = np.arange(tab.RX.shape[1] - 3)
+    inband = (q >= lo[:, None]) & (q <= hi[:, None])
+    RB = np.ascontiguousarray(tab.RX[:, 3:][inband])  # row by row, each band in node order
+    first = np.concatenate([[0], np.cumsum(inband.sum(axis=1))[:-1]])
+    return np.ascontiguousarray(tab.RX[:, :3]), RB, (first - lo).astype(np.int64)
+
+
 def _rb_compiled(
     tab: CellTables,
     W: np.ndarray,
@@ -281,6 +296,7 @@ def _rb_compiled(
     srows = np.array([S if F else 1, *(len(a) for a in ancs)], dtype=np.int64)
     stride = np.array([TAIL_THIN if j + 1 == M - tail else 1 for j in range(M)], dtype=np.int64)
     lo, hi = _bands(tab)
+    RH, RB, boff = _band_table(tab)
     i, jj = loc_all.i, loc_all.j
     buf, off, qa, qw, nw, side, roff, wcls, woff, nrow = _rb_marginals(
         np.ascontiguousarray(W, dtype=float),
@@ -290,7 +306,10 @@ def _rb_compiled(
         np.ascontiguousarray(i[F:]),
         np.ascontiguousarray(jj[F:]),
         Z,
-        tab.RX,
+        RH,
+        RB,
+        boff,
+        tab.Qr,
         tab.BX,
         tab._Rf,
         tab._Bf,
@@ -334,11 +353,12 @@ def _wq(tab: CellTables) -> np.ndarray:
 
 @_jit.njit
 def _rb_marginals(  # noqa: PLR0912, PLR0915 (one compiled loop: a kernel calls no lazy kernel)
-    W, If, Jf, Zf, I, J, Z, RX, BX, Rf, Bf, lo, hi, L, zero, start, par, srows, stride
+    W, If, Jf, Zf, I, J, Z, RH, RB, boff, Qr, BX, Rf, Bf, lo, hi, L, zero, start, par, srows, stride
 ):
     """The level loop of :func:`rb_information` in float64 but for the logs of the marginals
     (numpy takes those, vectorized): over the table rows ``I, J : (nodes, N)`` (``If, Jf :
-    (F, N)``: the fixed poses') and the drawn outcomes ``Z : (nodes, S)`` (``Zf : (F, S)``).
+    (F, N)``: the fixed poses') and the drawn outcomes ``Z : (nodes, S)`` (``Zf : (F, S)``),
+    ``RX`` read as :func:`_band_table` stores it (``RH``, ``RB``, ``boff``; ``Qr`` nodes).
     Level j's nodes are ``start[j]:start[j + 1]``, their parents ``par``, their weight rows
     ``srows[j]`` (a child's row s reads its parent's row ``s * stride[j]``, or row 0 of a
     parent with one row).
@@ -357,7 +377,7 @@ def _rb_marginals(  # noqa: PLR0912, PLR0915 (one compiled loop: a kernel calls 
     conditioning weights carried as normalized products (eq. 19) rather than as logs.
     """
     N = W.size
-    Qr, Qb = RX.shape[1] - 3, BX.shape[1] - 3
+    Qb = BX.shape[1] - 3
     F, P, Mlev = If.shape[0], I.shape[0], start.size - 1
     # -- the classes of equal rows, from the drawn outcomes alone ---------------------------
     S0 = srows[0]
@@ -455,7 +475,7 @@ def _rb_marginals(  # noqa: PLR0912, PLR0915 (one compiled loop: a kernel calls 
                 elif det:
                     V[0, u, n] *= np.float64(Rf[i * L + a]) * Bf[j * L + b]
                 else:
-                    V[0, u, n] *= min(max(1.0 - np.float64(RX[i, 2]) * BX[j, 2], 0.0), 1.0)
+                    V[0, u, n] *= min(max(1.0 - np.float64(RH[i, 2]) * BX[j, 2], 0.0), 1.0)
                 mx = max(mx, V[0, u, n])
             if mx > 0:  # rescaled (a row's scale cancels): no underflow over many poses
                 rm = 1.0 / mx
@@ -500,9 +520,9 @@ def _rb_marginals(  # noqa: PLR0912, PLR0915 (one compiled loop: a kernel calls 
                     for s in range(rows):
                         sd[s, 0] += w[s]
                     continue
-                r2, b2 = np.float64(RX[i, 2]), np.float64(BX[j, 2])
+                r2, b2 = np.float64(RH[i, 2]), np.float64(BX[j, 2])
                 d = min(max(1.0 - r2 * b2, 0.0), 1.0)  # CellTables.rows: nd, Hc
-                h = np.float64(RX[i, 1]) * BX[j, 0] + np.float64(BX[j, 1]) * RX[i, 0]
+                h = np.float64(RH[i, 1]) * BX[j, 0] + np.float64(BX[j, 1]) * RH[i, 0]
                 h -= d * np.log(d) if d > 0 else 0.0
                 nd[n], hc[n] = d, h
                 for s in range(rows):
@@ -516,7 +536,7 @@ def _rb_marginals(  # noqa: PLR0912, PLR0915 (one compiled loop: a kernel calls 
                     for s in range(rows):
                         tr[s] = w[s] * pb
                 for q in range(lo[i], hi[i] + 1):
-                    pr = np.float64(RX[i, 3 + q])
+                    pr = np.float64(RB[boff[i] + q])
                     base = off[p] + (q - qa[p]) * QR
                     seg = buf[base : base + QR]  # (indexing a view: no wraparound test, so
                     for e in range(QR):  # the loop vectorizes; 5x faster)
