@@ -72,6 +72,19 @@ def _newest_first(B: int, first: int, growth: float):
         hi, size = hi - int(size), size * growth
 
 
+_MH_RIDGE = np.diag([1e-6, 1e-6, 1e-10])  # added to the MH moves' covariance
+
+
+def _cov(U: np.ndarray) -> np.ndarray:
+    """``np.cov(U.T)`` of the rows ``U : (N, 3)``, ``(3, 3)``: its operations (the mean as
+    its sum over the same memory order divided by N, the centred product as one matrix
+    product, times 1 / (N - 1)), so the same values bit for bit, without its argument
+    handling (half its cost; an MH sweep calls it once)."""
+    N = U.shape[0]
+    D = U.T - (np.add.reduce(U.T, axis=1) / N)[:, None]
+    return (D @ D.T) * (1.0 / (N - 1))
+
+
 def _log_sum_exp(A: np.ndarray) -> np.ndarray:
     """log sum_j exp(A[:, j]) of ``A : (M, J)``, ``(M,)`` (rows of -inf give -inf)."""
     a = np.max(A, axis=1)
@@ -166,22 +179,45 @@ class ParticleFilter:
 
     # -- summaries -------------------------------------------------------------------------
     @property
+    def lw(self) -> np.ndarray:
+        """Log-weights ``(N,)``. Assigning them (the filter never changes them in place)
+        forgets the normalized weights :attr:`W` made of the old ones."""
+        return self._lw
+
+    @lw.setter
+    def lw(self, lw: np.ndarray) -> None:
+        self._lw = lw
+        self._W: np.ndarray | None = None
+        self._mean: tuple[np.ndarray, np.ndarray] | None = None
+
+    @property
     def W(self) -> np.ndarray:
-        """Normalized weights ``(N,)``."""
-        return normalize(self.lw)
+        """Normalized weights ``(N,)``, read-only: made once per assignment of :attr:`lw`
+        (a fusion reads them several times: its predictive, resampling, the estimate)."""
+        if self._W is None:
+            W = normalize(self._lw)
+            W.setflags(write=False)
+            self._W = W
+        return self._W
 
     @property
     def n_measurements(self) -> int:
         return self._outcomes.size
 
     def mean(self) -> np.ndarray:
-        """Weighted mean position ``(2,)``."""
-        return self.W @ self.X[:, :2]
+        """Weighted mean position ``(2,)`` (made once per cloud and weights: a copy)."""
+        return self._mean_xy().copy()
+
+    def _mean_xy(self) -> np.ndarray:
+        m = self._mean
+        if m is None or m[0] is not self.X:
+            m = self._mean = (self.X, self.W @ self.X[:, :2])
+        return m[1]
 
     def cov(self) -> np.ndarray:
         """Weighted covariance of position ``(2, 2)``."""
         W = self.W
-        d = self.X[:, :2] - W @ self.X[:, :2]
+        d = self.X[:, :2] - self._mean_xy()
         return (d * W[:, None]).T @ d
 
     def entropy(self) -> float:
@@ -393,7 +429,7 @@ class ParticleFilter:
         """Candidates ``C : (M, 3)`` in u-space from the mixture q of :meth:`_reseed`, and q."""
         N, rng, a = self.N, self.rng, self.area
         U = self._to_u(self.X)
-        Lc = np.linalg.cholesky(np.cov(U.T) + np.diag([1e-2, 1e-2, 1e-6]))
+        Lc = np.linalg.cholesky(_cov(U) + np.diag([1e-2, 1e-2, 1e-6]))
         S = len(_RESEED_SCALES)
         n_prior = max(1, round(_RESEED_PRIOR * N * S / (1.0 - _RESEED_PRIOR)))
         E = [rng.standard_normal(U.shape) for _ in _RESEED_SCALES]  # whitened kernel steps
@@ -555,7 +591,7 @@ class ParticleFilter:
         U = self._to_u(self.X)
         for _ in range(self.cfg.moves):
             h = self.h
-            Sig = np.cov(U.T) + np.diag([1e-6, 1e-6, 1e-10])
+            Sig = _cov(U) + _MH_RIDGE
             try:
                 Lc = np.linalg.cholesky(Sig)
             except np.linalg.LinAlgError:
