@@ -13,7 +13,9 @@ reused (:meth:`lmswarm.experiments.store.Store.claim`).
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import importlib
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -58,6 +60,10 @@ def run_montecarlo(
     t0 = time.monotonic()
     out = Path(out)
     cell = montecarlo_cell(scenario)
+    progress = on_progress
+    if jobs > 1:
+        tail = _TailImports(jobs, on_progress)
+        progress = tail
     done = run_cells(
         out,
         [cell],
@@ -68,10 +74,33 @@ def run_montecarlo(
         keep=_keep,
         progress=not quiet,
         label="runs",
-        on_progress=on_progress,
+        on_progress=progress,
     )
     wall = time.monotonic() - t0
     return write_outputs(scenario, cell_rows(out, CELL, seed, runs), out, seed, wall, done.resumed)
+
+
+#: what the outputs import (the plot's matplotlib, the Parquet export's pyarrow): about a
+#: second of this process's CPU, spent while a worker is idle at the end of the runs
+TAIL_MODULES = ("lmswarm.viz.plots", "pyarrow", "pyarrow.parquet")
+
+
+class _TailImports:
+    """An ``on_progress`` that imports :data:`TAIL_MODULES` once fewer runs are left than
+    there are worker processes (a core is idle from then on: the imports overlap the last
+    runs instead of following them), then calls ``then(done, total)``."""
+
+    def __init__(self, jobs: int, then: Callable[[int, int], None] | None = None):
+        self.jobs, self.then, self.done = jobs, then, False
+
+    def __call__(self, done: int, total: int) -> None:
+        if not self.done and 0 < total - done < self.jobs:
+            self.done = True
+            for name in TAIL_MODULES:
+                with contextlib.suppress(ImportError):  # pyarrow: the optional [data] extra
+                    importlib.import_module(name)
+        if self.then is not None:
+            self.then(done, total)
 
 
 def cell_rows(out: Path, cell: str, seed: int, runs: int) -> list[dict[str, Any]]:
