@@ -202,3 +202,40 @@ def test_batch_prob_gives_update_what_the_numpy_path_computes():
         assert floored[0]
         np.testing.assert_allclose(ll, np.log(np.maximum(p, floor)).sum(axis=1), rtol=1e-12)
         np.testing.assert_allclose(pred, W @ p, rtol=1e-13)
+
+
+def test_the_compiled_mh_sweep_scores_are_the_subset_calls_bit_for_bit(monkeypatch):
+    """``mh_scores`` (one MH sweep's scores in two kernel calls on the whole cloud, rows out
+    of the support skipped) gives the values of the calls it replaced: the batch's
+    log-likelihood of the proposals in the support, the bar t and the history's bounded
+    sums on that subset (``_history_loglik``), bit for bit; with and without a batch."""
+    from lmswarm.model.fusion_kernel import history, mh_scores
+
+    monkeypatch.setattr(_jit, "MODE", "numba")
+    model, sc = _model()
+    rng = np.random.default_rng(11)
+    r = np.array([80.0, -40.0, 20.0])
+    pf = ParticleFilter(model, sc.filter, sc.prior, sc.dynamics.area, np.random.default_rng(2))
+    pf._poses, pf._outcomes = _measured(model, rng, 300, r)
+    bp, bo = _measured(model, rng, 3, r)
+    floor = sc.filter.lik_floor
+    Xp = _cloud(rng, 400, r)
+    ok = rng.random(400) < 0.8
+    ll = model.loglik(Xp, pf._poses, pf._outcomes, floor) + rng.normal(0.0, 3.0, 400)
+    ll_new = rng.normal(-2.0, 1.0, 400)
+    base, phi = np.log(rng.random(400)) + ll, 0.37
+    for poses, outcomes in ((bp, bo), (bp[:0], bo[:0])):
+        batch = history(model, poses, outcomes, max(outcomes.size, 1), 1.0)
+        hist = pf._history_tables()
+        llp, llnp, acc = mh_scores(model, Xp, ok, batch, hist, floor, base, phi, ll_new)
+        want_np = np.zeros(400)
+        if outcomes.size:
+            want_np[ok] = model.loglik(Xp[ok], poses, outcomes, floor)
+        t = base + phi * (ll_new - want_np)
+        want_p, want_acc = np.full(400, -np.inf), np.zeros(400, dtype=bool)
+        want_p[ok], want_acc[ok] = pf._history_loglik(Xp[ok], t[ok])
+        want_acc &= want_p > t
+        assert 0 < acc.sum() < ok.sum()
+        np.testing.assert_array_equal(llnp, want_np)
+        np.testing.assert_array_equal(acc, want_acc)
+        np.testing.assert_array_equal(llp[ok], want_p[ok])

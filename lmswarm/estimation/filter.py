@@ -589,6 +589,12 @@ class ParticleFilter:
         self.lw = np.zeros(self.N)
         self.n_resample += 1
         U = self._to_u(self.X)
+        floor = self.cfg.lik_floor
+        if _jit.enabled():  # the batch and the history read once for the sweeps
+            from lmswarm.model.fusion_kernel import history, mh_scores
+
+            batch = history(self.model, poses, outcomes, max(outcomes.size, 1), 1.0)
+            hist = self._history_tables()
         for _ in range(self.cfg.moves):
             h = self.h
             Sig = _cov(U) + _MH_RIDGE
@@ -600,6 +606,14 @@ class ParticleFilter:
             ok = self._in_support(Up)
             Xp = self._from_u(Up)
             log_u = np.log(self.rng.random(self.N))
+            if _jit.enabled():  # the same scores, in two kernel calls on the whole cloud
+                base = log_u + self.ll
+                llp, llnp, acc = mh_scores(
+                    self.model, Xp, ok, batch, hist, floor, base, phi, ll_new
+                )
+                U[acc], self.ll[acc], ll_new[acc] = Up[acc], llp[acc], llnp[acc]
+                self._adapt(float(acc.mean()))
+                continue
             llp = np.full(self.N, -np.inf)
             llnp = np.zeros(self.N)
             acc = np.zeros(self.N, dtype=bool)
@@ -614,12 +628,25 @@ class ParticleFilter:
                 llp[ok], acc[ok] = self._history_loglik(Xo, t[ok])
                 acc &= llp > t
             U[acc], self.ll[acc], ll_new[acc] = Up[acc], llp[acc], llnp[acc]
-            self.n_moves += 1
-            rate = float(acc.mean())
-            self.accepted += (rate - self.accepted) / self.n_moves
-            if self.cfg.bandwidth == 0.0:
-                # adapt the scale between sweeps towards acceptance 0.4 (each sweep, with its
-                # h fixed, leaves the posterior invariant)
-                self.h = float(np.clip(self.h * np.exp(rate - 0.4), 0.05, 2.0))
+            self._adapt(float(acc.mean()))
         self.X = self._from_u(U)
         return ll_new
+
+    def _adapt(self, rate: float) -> None:
+        """Count a sweep of acceptance ``rate``; adapt the scale between sweeps towards
+        acceptance 0.4 (each sweep, with its h fixed, leaves the posterior invariant)."""
+        self.n_moves += 1
+        self.accepted += (rate - self.accepted) / self.n_moves
+        if self.cfg.bandwidth == 0.0:
+            self.h = float(np.clip(self.h * np.exp(rate - 0.4), 0.05, 2.0))
+
+    def _history_tables(self):
+        """:func:`~lmswarm.model.fusion_kernel.history` of the measurement history, made
+        once per history (the compiled MH sweeps read it)."""
+        cached = self.__dict__.get("_hist")
+        if cached is None or cached[0] is not self._outcomes:
+            from lmswarm.model.fusion_kernel import history
+
+            tables = history(self.model, self._poses, self._outcomes, *_MH_CHUNKS)
+            cached = self._hist = (self._outcomes, tables)
+        return cached[1]

@@ -34,7 +34,16 @@ import numpy as np
 
 from lmswarm import _jit
 
-__all__ = ["batch_prob", "ess_line", "in_range", "pair_loglik", "pair_prob", "warm"]
+__all__ = [
+    "batch_prob",
+    "ess_line",
+    "history",
+    "in_range",
+    "mh_scores",
+    "pair_loglik",
+    "pair_prob",
+    "warm",
+]
 
 _SQRT1_2 = math.sqrt(0.5)
 _THREE_PI = 3 * np.pi
@@ -408,6 +417,61 @@ def pair_loglik(
     par = _constants(model, floor)
     _kernel(X, P, cells, det, ch, tt, par, _G_table(model), np.empty((0, 0)), ll, alive)
     return ll, alive
+
+
+def history(model, poses: np.ndarray, outcomes: np.ndarray, first: int, growth: float):
+    """What :func:`mh_scores` reads of a measurement history ``poses : (B, 3)``, ``outcomes :
+    (B,)``, made once per history (the filter keeps it until its next fusion): the poses
+    C-ordered, the cells and detection flags (:func:`_cells`) and the chunks newest first
+    (``first`` measurements, then each ``growth`` times the last, as
+    ``filter._newest_first``), ``(C, 2)``."""
+    B = outcomes.size
+    bounds, hi, size = [], B, float(first)
+    while hi > 0:
+        bounds.append((max(hi - int(size), 0), hi))
+        hi, size = hi - int(size), size * growth
+    cells, det = _cells(model, outcomes)
+    chunks = np.array(bounds, dtype=np.int64).reshape(-1, 2)
+    return _poses(poses), cells, det, chunks
+
+
+def mh_scores(
+    model,
+    Xp: np.ndarray,
+    ok: np.ndarray,
+    batch,
+    hist,
+    floor: float,
+    base: np.ndarray,
+    phi: float,
+    ll_new: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One MH sweep's scores of the proposals ``Xp : (N, 3)`` in the support ``ok : (N,)``
+    (``ParticleFilter._resample_move``), in two calls of the kernel on the whole cloud (rows
+    out of the support skipped, not copied out): the batch's log-likelihood ``llnp`` (0 out
+    of the support, or with no batch), the bar t = ``base`` + phi (ll_new - llnp) (``base`` =
+    log u + ll), the history's bounded log-likelihood ``llp`` (:func:`pair_loglik` with the
+    chunks and bars ``t``) and the acceptances ``acc`` = in the support, kept, llp > t.
+    ``batch`` and ``hist`` are :func:`history` of the batch (one chunk) and of the history.
+    Row for row the operations of ``pair_loglik`` on the rows in the support, so the same
+    values. Returns ``llp``, ``llnp``, ``acc``, ``(N,)`` each."""
+    Xp = np.ascontiguousarray(Xp, dtype=float)
+    N = Xp.shape[0]
+    par = _constants(model, floor)
+    G = _G_table(model)
+    empty = np.empty((0, 0))
+    llnp = np.zeros(N)
+    if batch[2].size:
+        P, cells, det, _ = batch
+        ch = np.array([[0, det.size]], dtype=np.int64)
+        _kernel(Xp, P, cells, det, ch, np.full(N, -np.inf), par, G, empty, llnp, ok.copy())
+    t = base + phi * (ll_new - llnp)
+    llp = np.zeros(N)
+    acc = ok.copy()
+    P, cells, det, chunks = hist
+    _kernel(Xp, P, cells, det, chunks, t, par, G, empty, llp, acc)
+    acc &= llp > t
+    return llp, llnp, acc
 
 
 _warm: list[bool] = []
