@@ -193,3 +193,24 @@ def test_curves_of_an_older_store_still_decode():
     a = np.arange(12, dtype=float).reshape(3, 4) / 7
     old = decode_curves(a.astype("<f4").tobytes())
     np.testing.assert_allclose(old["crb"], a[2], rtol=1e-6)
+
+
+def test_a_montecarlo_imports_its_outputs_modules_while_its_last_runs_run(tmp_path):
+    """With 2 jobs the plot's modules (matplotlib) are imported once fewer runs are left than
+    workers (a core idle), before the last run is stored, not after it: a fresh interpreter
+    records at each stored run whether they are loaded; the outputs are those of 1 job."""
+    code = (
+        "import sys; from pathlib import Path; from lmswarm.config import Scenario; "
+        "from lmswarm.experiments.montecarlo import run_montecarlo; "
+        "sc = Scenario().replace(filter={'particles': 60}, planner={'plan_particles': 30}, "
+        "scenario={'n_steps': 5, 'agents': 2}); seen = []; "
+        "f = lambda d, n: seen.append('lmswarm.viz.plots' in sys.modules); "
+        f"run_montecarlo(sc, 3, 4, 2, Path({str(tmp_path / 'two')!r}), quiet=True, "
+        "on_progress=f); print(seen)"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True
+    )
+    assert out.stdout.split()[-3:] == ["[False,", "True,", "True]"]
+    run_montecarlo(SMALL, 3, 4, 1, tmp_path / "one", quiet=True)
+    assert rows(tmp_path / "two") == rows(tmp_path / "one")
