@@ -86,8 +86,8 @@ def _decision_cpu():
     out: list[float] = []
     decide = AgentCore.decide
 
-    def recorded(self: AgentCore) -> Outgoing:
-        psi = decide(self)
+    def recorded(self: AgentCore, *args, **kwargs) -> Outgoing:
+        psi = decide(self, *args, **kwargs)
         out.append(self.decision_cpu)
         return psi
 
