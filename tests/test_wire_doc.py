@@ -303,6 +303,10 @@ def check_reports(reports: list[tuple[str, dict]], ps: list[dict]) -> None:
     first = names.index("Report")
     assert set(names[:first]) == {"Hello"} and set(names[first:]) == {"Report"}
     reps = [m for n, m in reports if n == "Report"]
+    # the final Report comes again, the same, when the world's Got of the cloud's last piece
+    # says it has none (docs/wire.md, Cloud): it went on another path than the queries
+    while len(reps) > STEPS + 1 and reps[-1]["k"] == reps[-2]["k"] == STEPS:
+        assert reps.pop() == reps[-1]
     assert [r["k"] for r in reps] == list(range(STEPS + 1))
     for r, p in zip(reps, ps, strict=True):
         assert r["state"][:2] == pytest.approx(p["pose"][:2], abs=1e-3)  # float32 on psi
