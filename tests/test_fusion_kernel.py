@@ -225,7 +225,7 @@ def test_the_compiled_mh_sweep_scores_are_the_subset_calls_bit_for_bit(monkeypat
     ll_new = rng.normal(-2.0, 1.0, 400)
     base, phi = np.log(rng.random(400)) + ll, 0.37
     for poses, outcomes in ((bp, bo), (bp[:0], bo[:0])):
-        batch = history(model, poses, outcomes, max(outcomes.size, 1), 1.0)
+        batch = history(model, poses, outcomes)
         hist = pf._history_tables()
         llp, llnp, acc = mh_scores(model, Xp, ok, batch, hist, floor, base, phi, ll_new)
         want_np = np.zeros(400)

@@ -179,45 +179,22 @@ class ParticleFilter:
 
     # -- summaries -------------------------------------------------------------------------
     @property
-    def lw(self) -> np.ndarray:
-        """Log-weights ``(N,)``. Assigning them (the filter never changes them in place)
-        forgets the normalized weights :attr:`W` made of the old ones."""
-        return self._lw
-
-    @lw.setter
-    def lw(self, lw: np.ndarray) -> None:
-        self._lw = lw
-        self._W: np.ndarray | None = None
-        self._mean: tuple[np.ndarray, np.ndarray] | None = None
-
-    @property
     def W(self) -> np.ndarray:
-        """Normalized weights ``(N,)``, read-only: made once per assignment of :attr:`lw`
-        (a fusion reads them several times: its predictive, resampling, the estimate)."""
-        if self._W is None:
-            W = normalize(self._lw)
-            W.setflags(write=False)
-            self._W = W
-        return self._W
+        """Normalized weights ``(N,)``."""
+        return normalize(self.lw)
 
     @property
     def n_measurements(self) -> int:
         return self._outcomes.size
 
     def mean(self) -> np.ndarray:
-        """Weighted mean position ``(2,)`` (made once per cloud and weights: a copy)."""
-        return self._mean_xy().copy()
-
-    def _mean_xy(self) -> np.ndarray:
-        m = self._mean
-        if m is None or m[0] is not self.X:
-            m = self._mean = (self.X, self.W @ self.X[:, :2])
-        return m[1]
+        """Weighted mean position ``(2,)``."""
+        return self.W @ self.X[:, :2]
 
     def cov(self) -> np.ndarray:
         """Weighted covariance of position ``(2, 2)``."""
         W = self.W
-        d = self.X[:, :2] - self._mean_xy()
+        d = self.X[:, :2] - W @ self.X[:, :2]
         return (d * W[:, None]).T @ d
 
     def entropy(self) -> float:
@@ -593,7 +570,7 @@ class ParticleFilter:
         if _jit.enabled():  # the batch and the history read once for the sweeps
             from lmswarm.model.fusion_kernel import history, mh_scores
 
-            batch = history(self.model, poses, outcomes, max(outcomes.size, 1), 1.0)
+            batch = history(self.model, poses, outcomes)
             hist = self._history_tables()
         for _ in range(self.cfg.moves):
             h = self.h
@@ -647,6 +624,7 @@ class ParticleFilter:
         if cached is None or cached[0] is not self._outcomes:
             from lmswarm.model.fusion_kernel import history
 
-            tables = history(self.model, self._poses, self._outcomes, *_MH_CHUNKS)
+            chunks = list(_newest_first(self._outcomes.size, *_MH_CHUNKS))
+            tables = history(self.model, self._poses, self._outcomes, chunks)
             cached = self._hist = (self._outcomes, tables)
         return cached[1]

@@ -64,14 +64,13 @@ def sample_args(i, j, anc, U, Rd, Bd, m_row, lo_row, d_row, G0_row, G1_row):
     y = np.empty((P, S))
     m = np.empty((P, S))
     delta = np.empty((P, S))
-    one = np.float32(1.0)
     zero32, one32 = np.float32(0.0), np.float32(1.0)
     for p in range(P):
         pu = p if U.shape[0] > 1 else 0
         for s in range(S):
             a, b = i[p, anc[s]], j[p, anc[s]]
-            nd = min(max(one - Rd[a] * Bd[b], zero32), one32)  # float32, as numpy
-            det[p, s] = U[pu, s, 0] < one - nd
+            nd = min(max(one32 - Rd[a] * Bd[b], zero32), one32)  # float32, as numpy
+            det[p, s] = U[pu, s, 0] < one32 - nd
             lo = lo_row[a]
             x[p, s] = min(lo + U[pu, s, 1] * (1.0 - lo), 1.0)
             g0 = G0_row[b]

@@ -406,10 +406,7 @@ def pair_loglik(
     P = _poses(poses)
     cells, det = _cells(model, outcomes)
     M = P.shape[0]
-    if chunks is None:
-        ch = np.array([[0, M]])
-    else:
-        ch = np.array([ch.indices(M)[:2] for ch in chunks], dtype=np.int64).reshape(-1, 2)
+    ch = _chunk_bounds(chunks, M)
     N = len(X)
     tt = np.full(N, -np.inf) if t is None else np.ascontiguousarray(t, dtype=float)
     ll = np.zeros(N)
@@ -419,20 +416,21 @@ def pair_loglik(
     return ll, alive
 
 
-def history(model, poses: np.ndarray, outcomes: np.ndarray, first: int, growth: float):
+def _chunk_bounds(chunks: list[slice] | None, M: int) -> np.ndarray:
+    """``chunks`` (slices of step 1 of ``M`` measurements; None: one chunk, all of them) as
+    the kernel's ``(C, 2)`` bounds."""
+    if chunks is None:
+        return np.array([[0, M]], dtype=np.int64)
+    return np.array([ch.indices(M)[:2] for ch in chunks], dtype=np.int64).reshape(-1, 2)
+
+
+def history(model, poses: np.ndarray, outcomes: np.ndarray, chunks: list[slice] | None = None):
     """What :func:`mh_scores` reads of a measurement history ``poses : (B, 3)``, ``outcomes :
     (B,)``, made once per history (the filter keeps it until its next fusion): the poses
-    C-ordered, the cells and detection flags (:func:`_cells`) and the chunks newest first
-    (``first`` measurements, then each ``growth`` times the last, as
-    ``filter._newest_first``), ``(C, 2)``."""
-    B = outcomes.size
-    bounds, hi, size = [], B, float(first)
-    while hi > 0:
-        bounds.append((max(hi - int(size), 0), hi))
-        hi, size = hi - int(size), size * growth
+    C-ordered, the cells and detection flags (:func:`_cells`) and the chunks' bounds (as
+    :func:`pair_loglik` takes ``chunks``)."""
     cells, det = _cells(model, outcomes)
-    chunks = np.array(bounds, dtype=np.int64).reshape(-1, 2)
-    return _poses(poses), cells, det, chunks
+    return _poses(poses), cells, det, _chunk_bounds(chunks, det.size)
 
 
 def mh_scores(
@@ -462,8 +460,7 @@ def mh_scores(
     empty = np.empty((0, 0))
     llnp = np.zeros(N)
     if batch[2].size:
-        P, cells, det, _ = batch
-        ch = np.array([[0, det.size]], dtype=np.int64)
+        P, cells, det, ch = batch
         _kernel(Xp, P, cells, det, ch, np.full(N, -np.inf), par, G, empty, llnp, ok.copy())
     t = base + phi * (ll_new - llnp)
     llp = np.zeros(N)

@@ -23,7 +23,6 @@ delta); with the ``"bounded"`` cell rule their width does not grow with L.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import NamedTuple
@@ -35,9 +34,7 @@ from lmswarm import _jit
 from lmswarm.config import PriorConfig, QuantizerConfig, SeekerConfig
 from lmswarm.model.angles import wrap
 from lmswarm.model.quantizer import Quantizer, cell_rule
-from lmswarm.model.rss import mean_rss
-
-_LN10 = math.log(10.0)  # as lmswarm.model.rss
+from lmswarm.model.rss import _LN10, mean_rss
 
 RULES = ("bounded", "all")
 """Cell rules of :class:`CellTables`: ``"all"`` enumerates every cell (the reference),
