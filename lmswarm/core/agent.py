@@ -55,7 +55,7 @@ import numpy as np
 from lmswarm.config import Scenario
 from lmswarm.estimation.metrics import HEALTH
 from lmswarm.model import streams
-from lmswarm.model.dynamics import rollout, step
+from lmswarm.model.dynamics import rollout_poses, step
 from lmswarm.model.seeker import Measurement, SeekerModel
 from lmswarm.planning import coordination, information, methods
 from lmswarm.planning.methods import Belief
@@ -414,7 +414,7 @@ class AgentCore:
             plans.append(plan)
         if not S:
             return np.empty((0, 3))
-        return rollout(np.array(S), np.array(plans), self.sc.dynamics)[:, :, :3].reshape(-1, 3)
+        return rollout_poses(np.array(S), np.array(plans), self.sc.dynamics)
 
     def state_of(self, j: int, psi: Psi | None = None) -> np.ndarray:
         """Agent j's state at this tick: its own, its packet's (``psi``, by default the newest

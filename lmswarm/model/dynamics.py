@@ -11,6 +11,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from lmswarm import _jit
 from lmswarm.config import DynamicsConfig
 from lmswarm.model.angles import wrap
 
@@ -23,8 +24,16 @@ def step(s: np.ndarray, a: np.ndarray | int, cfg: DynamicsConfig) -> np.ndarray:
 
     phi_{k+1} = phi_k + u dt; x_{k+1} = x_k + v cos(phi_{k+1}) dt (same with sin for y);
     gamma_{k+1} = gamma_k - c dt - |d| dt |u| / w.
+
+    One state and one action run compiled where ``_jit.enabled()``
+    (:mod:`~lmswarm.model.dynamics_kernel`: the same values).
     """
     s = np.asarray(s, dtype=float)
+    one = s.shape == (4,) and isinstance(a, (int, np.integer)) and not isinstance(a, bool)
+    if one and _jit.enabled():
+        from lmswarm.model import dynamics_kernel
+
+        return dynamics_kernel.step(s, a, cfg)
     turn = TURN[np.asarray(a)]
     phi = wrap(s[..., 2] + turn * cfg.omega * cfg.dt)
     out = np.empty(np.broadcast_shapes(s.shape, turn.shape + (4,)))
@@ -37,7 +46,15 @@ def step(s: np.ndarray, a: np.ndarray | int, cfg: DynamicsConfig) -> np.ndarray:
 
 def rollout(s: np.ndarray, A: np.ndarray, cfg: DynamicsConfig) -> np.ndarray:
     """States reached by action sequences ``A : (C, T)`` from ``s : (4,)`` (or each from its
-    own start, ``s : (C, 4)``): ``(C, T, 4)``."""
+    own start, ``s : (C, 4)``): ``(C, T, 4)``.
+
+    Compiled where ``_jit.enabled()`` (:mod:`~lmswarm.model.dynamics_kernel`: the same
+    values); below, the numpy path.
+    """
+    if _jit.enabled():
+        from lmswarm.model import dynamics_kernel
+
+        return dynamics_kernel.rollout(s, A, cfg)
     A = np.atleast_2d(np.asarray(A, dtype=np.int64))
     C, T = A.shape
     s0 = np.broadcast_to(np.asarray(s, dtype=float), (C, 4))
@@ -68,6 +85,16 @@ def rollout(s: np.ndarray, A: np.ndarray, cfg: DynamicsConfig) -> np.ndarray:
         cur[3] -= dgam[t]
         prev = cur
     return np.ascontiguousarray(buf.transpose(2, 1, 0))
+
+
+def rollout_poses(s: np.ndarray, A: np.ndarray, cfg: DynamicsConfig) -> np.ndarray:
+    """The poses (x, y, phi) of :func:`rollout`, a row per candidate and step: ``(C T, 3)``
+    (compiled where ``_jit.enabled()``, the same values)."""
+    if _jit.enabled():
+        from lmswarm.model import dynamics_kernel
+
+        return dynamics_kernel.rollout(s, A, cfg, poses=True).reshape(-1, 3)
+    return rollout(s, A, cfg)[:, :, :3].reshape(-1, 3)
 
 
 @lru_cache(maxsize=16)

@@ -21,6 +21,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from lmswarm import _jit
 from lmswarm.config import DynamicsConfig, PlannerConfig
 from lmswarm.model.dynamics import all_sequences, feasible, inside, rollout, safe_actions
 from lmswarm.model.seeker import SeekerModel
@@ -33,9 +34,16 @@ def candidate_plans(s: np.ndarray, T: int, cfg: DynamicsConfig) -> tuple[np.ndar
     """Safe action sequences from ``s : (4,)`` and their states: ``(C, T)``, ``(C, T, 4)``.
 
     Falls back to plans that merely stay inside (then to all plans) if none is safe, which
-    only happens when a scenario starts an agent in an unsafe state.
+    only happens when a scenario starts an agent in an unsafe state. The rollout and the
+    checks run as one compiled loop where ``_jit.enabled()``
+    (:func:`lmswarm.model.dynamics_kernel.safe_plans`: the same values).
     """
     A = all_sequences(T)
+    if _jit.enabled():
+        from lmswarm.model import dynamics_kernel
+
+        states, ok = dynamics_kernel.safe_plans(s, A, cfg)
+        return A[ok], states[ok]
     states = rollout(s, A, cfg)
     ok = feasible(states, cfg)
     if not ok.any():

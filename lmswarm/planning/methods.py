@@ -264,15 +264,16 @@ def plan_information(c: Context, objective: Objective) -> Plan:
         # no plan reaches the belief within T steps: search over a longer horizon
         cs = _plan_search(c, A)
         if cs is not None:
-            return Plan(tuple(int(a) for a in A[cs]), float(values[cs]), searched=True)
+            return Plan(tuple(A[cs].tolist()), float(values[cs]), searched=True)
     if p.tie_tol > 0:
         # among plans within tie_tol nats of the best (all ~0 when the belief is out of
         # the seeker's reach), fly towards the estimate rather than straight on
         tied = np.flatnonzero(values >= values[best] - p.tie_tol)
         if tied.size > 1:
-            d = np.linalg.norm(states[tied, -1, :2] - c.belief.mean(), axis=-1)
+            dxy = states[tied, -1, :2] - c.belief.mean()
+            d = np.sqrt(np.add.reduce(dxy * dxy, axis=-1))  # np.linalg.norm's own operations
             best = int(tied[np.argmin(d)])
-    return Plan(tuple(int(a) for a in A[best]), float(values[best]))
+    return Plan(tuple(A[best].tolist()), float(values[best]))
 
 
 def _plan_search(c: Context, A: np.ndarray) -> int | None:

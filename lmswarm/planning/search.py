@@ -30,9 +30,11 @@ far mass its peers reach sooner is left to them.
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import numpy as np
 
+from lmswarm import _jit
 from lmswarm.config import DynamicsConfig
 from lmswarm.model.dynamics import inside, rollout
 from lmswarm.model.seeker import SeekerModel
@@ -45,16 +47,29 @@ def macro_plans(
 
     C = 1 + 2 J candidates: straight, and j = 1..J steps of a left or right turn then
     straight, J the steps of a half turn. ``mask`` is True up to the first position outside
-    the area.
+    the area. The rollout and the mask are one compiled loop where ``_jit.enabled()``
+    (:func:`lmswarm.model.dynamics_kernel.macro_states`: the same values).
     """
-    J = math.ceil(math.pi / (cfg.omega * cfg.dt))
+    A = _macro_actions(math.ceil(math.pi / (cfg.omega * cfg.dt)), H).copy()
+    if _jit.enabled():
+        from lmswarm.model import dynamics_kernel
+
+        states, mask = dynamics_kernel.macro_states(s, A, cfg)
+        return A, states, mask
+    states = rollout(s, A, cfg)
+    mask = np.cumprod(inside(states, cfg) & (states[..., 3] >= 0), axis=1).astype(bool)
+    return A, states, mask
+
+
+@lru_cache(maxsize=16)
+def _macro_actions(J: int, H: int) -> np.ndarray:
+    """:func:`macro_plans`' actions ``(1 + 2 J, H)`` int64 (read-only: callers get a copy)."""
     A = np.zeros((1 + 2 * J, H), dtype=np.int64)
     for k, a in enumerate((1, 2)):
         for j in range(1, J + 1):
             A[1 + k * J + j - 1, : min(j, H)] = a
-    states = rollout(s, A, cfg)
-    mask = np.cumprod(inside(states, cfg) & (states[..., 3] >= 0), axis=1).astype(bool)
-    return A, states, mask
+    A.setflags(write=False)
+    return A
 
 
 def detection_probability(model: SeekerModel, X: np.ndarray, poses: np.ndarray) -> np.ndarray:

@@ -1,0 +1,157 @@
+"""CPU time a call of the planner's pose glue, in a paper replicate, on this tree and a base.
+
+Each measurement is a fresh interpreter (``python -S``, ``PYTHONPATH`` = the tree, as
+``bench_replicate.py`` runs one) that wraps the functions below with a timer on the thread's
+CPU clock (``time.thread_time_ns``, so a loaded machine's other work is not counted), runs a
+2-step warm-up and then ``simulate(Scenario(), seed)``, and prints per function its calls
+and its microseconds a call:
+
+* inclusive: ``dynamics.rollout`` (every caller), ``dynamics.step``, ``dynamics.feasible``,
+  ``turn_circle_fits``, ``horizon.candidate_plans``, ``AgentCore.fixed_poses``,
+  ``search.macro_plans``;
+* less what they call: ``methods.plan_information`` less the objective and the detection
+  search (the decision's pose glue: candidate_plans, fixed_poses, best_response's own, the
+  tie-break with the belief's mean), ``horizon.best_response`` less the objective.
+
+A timer costs the parent about half a microsecond of its own. The two trees alternate (A B
+A B ...) for every seed and repeat; per tree the medians over the repeats are printed.
+
+Usage, with the base checked out beside this tree::
+
+    python benchmarks/bench_poses.py --base ../base --seeds 0 1 --reps 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+from pathlib import Path
+
+CHILD = r"""
+import json, sys, time
+from lmswarm.config import Scenario
+from lmswarm.core import agent
+from lmswarm.model import dynamics
+from lmswarm.planning import horizon, methods, search
+from lmswarm.sim.simulator import simulate
+
+clock = time.thread_time_ns
+T = {}  # name -> [calls, ns]
+
+def timed(name, f):
+    T.setdefault(name, [0, 0])
+    def g(*a, **k):
+        t0 = clock()
+        try:
+            return f(*a, **k)
+        finally:
+            rec = T[name]
+            rec[0] += 1
+            rec[1] += clock() - t0
+    return g
+
+r = timed("rollout", dynamics.rollout)
+for mod in (dynamics, horizon, search, agent):
+    if hasattr(mod, "rollout"):
+        mod.rollout = r
+st = timed("step", dynamics.step)
+dynamics.step = agent.step = st
+dynamics.feasible = horizon.feasible = timed("feasible", dynamics.feasible)
+dynamics.turn_circle_fits = timed("turn_circle_fits", dynamics.turn_circle_fits)
+horizon.candidate_plans = timed("candidate_plans", horizon.candidate_plans)
+agent.AgentCore.fixed_poses = timed("fixed_poses", agent.AgentCore.fixed_poses)
+search.macro_plans = timed("macro_plans", search.macro_plans)
+methods.plan_information = timed("plan_information", methods.plan_information)
+methods._plan_search = timed("_plan_search", methods._plan_search)
+horizon.best_response = timed("best_response", horizon.best_response)
+io = horizon.information_objective
+horizon.information_objective = lambda *a: timed("objective", io(*a))
+
+seed = int(sys.argv[1])
+sc = Scenario()
+simulate(sc.replace(scenario={"n_steps": 2}), seed=seed)
+for v in T.values():
+    v[:] = [0, 0]
+simulate(sc, seed=seed)
+ns = {k: v[1] for k, v in T.items()}
+own = {
+    "plan_information": ns["plan_information"] - ns["objective"] - ns["_plan_search"],
+    "best_response": ns["best_response"] - ns["objective"],
+}
+out = {}
+for k, (n, t) in T.items():
+    t = own.get(k, t)
+    out[k] = {"calls": n, "us": round(t / n / 1e3, 2) if n else None, "ms": round(t / 1e6, 2)}
+print(json.dumps({"funcs": out, "src": sys.modules[simulate.__module__].__file__}))
+"""
+SITE = "import json, sysconfig; p = sysconfig.get_paths(); print(json.dumps([p['purelib'], p['platlib']]))"  # noqa: E501
+NAMES = (
+    "rollout",
+    "step",
+    "feasible",
+    "turn_circle_fits",
+    "candidate_plans",
+    "fixed_poses",
+    "macro_plans",
+    "plan_information",
+    "best_response",
+)
+
+
+def run(tree: Path, python: str, seed: int) -> dict:
+    q = subprocess.run([python, "-c", SITE], capture_output=True, text=True, check=True)
+    path = os.pathsep.join([str(tree.resolve()), *dict.fromkeys(json.loads(q.stdout))])
+    env = dict(os.environ, PYTHONPATH=path)
+    for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        env[v] = "1"
+    out = subprocess.run(
+        [python, "-S", "-c", CHILD, str(seed)],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=tree,
+    )
+    row = json.loads(out.stdout.strip().splitlines()[-1])
+    src = Path(row.pop("src")).resolve()
+    if tree.resolve() not in src.parents:
+        raise SystemExit(f"the child ran the simulator of {src}, not of {tree}")
+    return row["funcs"]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--base", type=Path, required=True, help="the base source tree")
+    ap.add_argument("--seeds", type=int, nargs="*", default=[0, 1])
+    ap.add_argument("--reps", type=int, default=2, help="measurements per tree and seed")
+    a = ap.parse_args()
+    here = Path(__file__).resolve().parents[1]
+    trees = {"base": a.base, "this": here}
+    rows: dict[str, list[dict]] = {k: [] for k in trees}
+    for s in a.seeds:
+        for r in range(a.reps):
+            for name in ("base", "this") if r % 2 == 0 else ("this", "base"):
+                rows[name].append(run(trees[name], sys.executable, s))
+    load = round(os.getloadavg()[0], 2)
+    head = ("calls", "base us", "this us", "base ms", "this ms")
+    print(f"{'function':18s} " + " ".join(f"{h:>8s}" for h in head))
+    for f in NAMES:
+        med = {}
+        for k in trees:
+            us = [x[f]["us"] for x in rows[k] if x[f]["us"] is not None]
+            ms = [x[f]["ms"] for x in rows[k]]
+            calls = statistics.median(x[f]["calls"] for x in rows[k])
+            med[k] = (calls, statistics.median(us) if us else float("nan"), statistics.median(ms))
+        print(
+            f"{f:18s} {med['this'][0]:8.0f} {med['base'][1]:8.2f} {med['this'][1]:8.2f}"
+            f" {med['base'][2]:8.2f} {med['this'][2]:8.2f}"
+        )
+    print(json.dumps({"seeds": a.seeds, "reps": a.reps, "load1": load}))
+
+
+if __name__ == "__main__":
+    main()
