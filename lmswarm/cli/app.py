@@ -546,6 +546,9 @@ def warm_kernels(sc: Scenario) -> None:
     model = SeekerModel(sc.seeker, sc.quantizer, sc.prior)
     warm_planner(model)
     warm(model)
+    from lmswarm.model.dynamics_kernel import warm as warm_poses
+
+    warm_poses()
     if sc.planner.method == "coverage":
         from lmswarm.planning.coverage_kernel import warm as warm_coverage
 

@@ -183,15 +183,15 @@ def macro_states(
 
 def warm() -> None:
     """Compile the kernels (or load them from numba's disk cache) with one tiny call each, on
-    the argument types the planner passes (its candidate sequences are read-only)."""
-    from lmswarm.model.dynamics import all_sequences
-
+    the argument types the planner passes (its candidate sequences, `dynamics.all_sequences`,
+    are read-only)."""
     cfg = DynamicsConfig()
     s = np.array([0.0, 0.0, 0.0, cfg.fuel0])
     A = np.zeros((1, 1), dtype=np.int64)
     rollout(s, A, cfg)
     rollout(s, A, cfg, poses=True)
     step(s, 0, cfg)
-    safe_plans(s, all_sequences(1), cfg)
+    safe_plans(s, A, cfg)
+    A.setflags(write=False)
     safe_plans(s, A, cfg)
     macro_states(s, A, cfg)
