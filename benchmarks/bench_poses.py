@@ -14,7 +14,8 @@ and its microseconds a call:
   tie-break with the belief's mean), ``horizon.best_response`` less the objective.
 
 A timer costs the parent about half a microsecond of its own. The two trees alternate (A B
-A B ...) for every seed and repeat; per tree the medians over the repeats are printed.
+A B ...) for every seed and repeat; per tree the medians over seeds and repeats are printed
+(calls, microseconds a call, milliseconds a replicate), base first.
 
 Usage, with the base checked out beside this tree::
 
@@ -137,7 +138,7 @@ def main() -> None:
             for name in ("base", "this") if r % 2 == 0 else ("this", "base"):
                 rows[name].append(run(trees[name], sys.executable, s))
     load = round(os.getloadavg()[0], 2)
-    head = ("calls", "base us", "this us", "base ms", "this ms")
+    head = ("calls", "calls", "base us", "this us", "base ms", "this ms")
     print(f"{'function':18s} " + " ".join(f"{h:>8s}" for h in head))
     for f in NAMES:
         med = {}
@@ -147,7 +148,8 @@ def main() -> None:
             calls = statistics.median(x[f]["calls"] for x in rows[k])
             med[k] = (calls, statistics.median(us) if us else float("nan"), statistics.median(ms))
         print(
-            f"{f:18s} {med['this'][0]:8.0f} {med['base'][1]:8.2f} {med['this'][1]:8.2f}"
+            f"{f:18s} {med['base'][0]:8.0f} {med['this'][0]:8.0f}"
+            f" {med['base'][1]:8.2f} {med['this'][1]:8.2f}"
             f" {med['base'][2]:8.2f} {med['this'][2]:8.2f}"
         )
     print(json.dumps({"seeds": a.seeds, "reps": a.reps, "load1": load}))

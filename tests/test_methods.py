@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from lmswarm import config
+from lmswarm import _jit, config
 from lmswarm.cli import main
 from lmswarm.config import ConfigError, Scenario
 from lmswarm.core.agent import AgentCore
@@ -124,3 +124,43 @@ def test_the_agent_core_is_the_planners_context():
     np.testing.assert_array_equal(ag.fixed_poses(count=False), straight)  # agent 0, predicted
     np.testing.assert_array_equal(ag.state_of(0), s0[0])
     np.testing.assert_array_equal(ag.initial_states(), np.stack([s0[0], s0[1]]))
+
+
+class _Mean:
+    """A context whose belief is only a mean (what the tie-break reads), counting reads."""
+
+    def __init__(self, mean):
+        self.reads = 0
+        self.belief = self
+        self._mean = np.asarray(mean, dtype=float)
+
+    def mean(self):
+        self.reads += 1
+        return self._mean
+
+
+@pytest.mark.skipif(not _jit.available(), reason="numba is not installed")
+def test_the_compiled_tie_break_chooses_the_numpy_paths_plan(monkeypatch):
+    """The plan nearest the estimate among those within tie_tol of the best: the same index
+    on both paths (exact ties, values on the threshold, one tied plan, a NaN mean), and the
+    belief's mean is read only when more than one plan ties."""
+    from lmswarm.planning.horizon import candidate_plans
+
+    rng = np.random.default_rng(2)
+    dyn, cases = Scenario().dynamics, 0
+    for trial in range(300):
+        s = np.array([*rng.uniform(-900, 900, 2), rng.uniform(-np.pi, np.pi), 200.0])
+        A, states = candidate_plans(s, 1 + trial % 4, dyn)
+        values = rng.choice([0.0, 1e-3, 2e-3, 0.5, rng.random()], len(A))
+        if trial % 3 == 0:
+            values[:] = 0.0  # every plan ties
+        best, tol = int(np.argmax(values)), (1e-3, 0.0, 0.7)[trial % 3]
+        mean = (rng.uniform(-1000, 1000, 2), states[0, -1, :2], [np.nan, 0.0])[trial % 7 % 3]
+        got = {}
+        for mode in ("numpy", "numba"):
+            monkeypatch.setattr(_jit, "MODE", mode)
+            c = _Mean(mean)
+            got[mode] = (methods._tie_break(c, values, best, states, tol), c.reads)
+        assert got["numba"] == got["numpy"]
+        cases += got["numpy"][0] != best
+    assert cases > 50  # the tie-break changed the plan often

@@ -33,7 +33,7 @@ def step(s: np.ndarray, a: np.ndarray | int, cfg: DynamicsConfig) -> np.ndarray:
     if one and _jit.enabled():
         from lmswarm.model import dynamics_kernel
 
-        return dynamics_kernel.step(s, a, cfg)
+        return dynamics_kernel.step(s, int(a), cfg)
     turn = TURN[np.asarray(a)]
     phi = wrap(s[..., 2] + turn * cfg.omega * cfg.dt)
     out = np.empty(np.broadcast_shapes(s.shape, turn.shape + (4,)))

@@ -36,7 +36,7 @@ from typing import TYPE_CHECKING, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
-from lmswarm import registry
+from lmswarm import _jit, registry
 
 if TYPE_CHECKING:
     from lmswarm.config import Scenario
@@ -268,12 +268,27 @@ def plan_information(c: Context, objective: Objective) -> Plan:
     if p.tie_tol > 0:
         # among plans within tie_tol nats of the best (all ~0 when the belief is out of
         # the seeker's reach), fly towards the estimate rather than straight on
-        tied = np.flatnonzero(values >= values[best] - p.tie_tol)
-        if tied.size > 1:
-            dxy = states[tied, -1, :2] - c.belief.mean()
-            d = np.sqrt(np.add.reduce(dxy * dxy, axis=-1))  # np.linalg.norm's own operations
-            best = int(tied[np.argmin(d)])
+        best = _tie_break(c, values, best, states, p.tie_tol)
     return Plan(tuple(A[best].tolist()), float(values[best]))
+
+
+def _tie_break(c: Context, values: np.ndarray, best: int, states: np.ndarray, tol: float) -> int:
+    """The plan ending nearest the estimate among those within ``tol`` of ``values[best]``
+    (``values : (C,)``, ``states : (C, T, 4)``); the belief's mean is read only when more
+    than one ties. Two compiled loops where ``_jit.enabled()``
+    (:mod:`~lmswarm.planning.tie_kernel`: the same choice)."""
+    if _jit.enabled() and values.dtype == np.float64 and states.dtype == np.float64:
+        from lmswarm.planning import tie_kernel
+
+        if tie_kernel.tied_count(values, best, tol) <= 1:
+            return best
+        mean = np.asarray(c.belief.mean(), dtype=float)
+        return tie_kernel.nearest_tied(values, best, tol, states, mean)
+    tied = np.flatnonzero(values >= values[best] - tol)
+    if tied.size <= 1:
+        return best
+    d = np.linalg.norm(states[tied, -1, :2] - c.belief.mean(), axis=-1)
+    return int(tied[np.argmin(d)])
 
 
 def _plan_search(c: Context, A: np.ndarray) -> int | None:
