@@ -17,9 +17,13 @@ A timer costs the parent about half a microsecond of its own. The two trees alte
 A B ...) for every seed and repeat; per tree the medians over seeds and repeats are printed
 (calls, microseconds a call, milliseconds a replicate), base first.
 
+``--micro`` then times each function alone on fixed inputs (the paper's horizon of 3: the
+27 candidates, 3 peers' plans, the 25 macro-actions of 20 steps), the best of 7 x 500 calls
+in a fresh process per tree and repeat.
+
 Usage, with the base checked out beside this tree::
 
-    python benchmarks/bench_poses.py --base ../base --seeds 0 1 --reps 2
+    python benchmarks/bench_poses.py --base ../base --seeds 0 1 --reps 2 --micro
 """
 
 from __future__ import annotations
@@ -89,6 +93,39 @@ for k, (n, t) in T.items():
     out[k] = {"calls": n, "us": round(t / n / 1e3, 2) if n else None, "ms": round(t / 1e6, 2)}
 print(json.dumps({"funcs": out, "src": sys.modules[simulate.__module__].__file__}))
 """
+MICRO = r"""
+import json, sys, time
+import numpy as np
+from lmswarm.config import Scenario
+from lmswarm.model import dynamics
+from lmswarm.planning import horizon, search
+from lmswarm.sim.simulator import simulate
+
+simulate(Scenario().replace(scenario={"n_steps": 2}), seed=0)  # imports, kernels loaded
+cfg = Scenario().dynamics
+s = np.array([100.0, -200.0, 0.3, 150.0])
+A = dynamics.all_sequences(3)
+S, P = np.array([[0.0, 50.0, 1.0, 180.0]] * 3), np.array([[0, 1, 2]] * 3)
+states = dynamics.rollout(s, A, cfg)
+calls = {
+    "rollout 27 x 3": lambda: dynamics.rollout(s, A, cfg),
+    "rollout 3 x 3": lambda: dynamics.rollout(S, P, cfg),
+    "candidate_plans": lambda: horizon.candidate_plans(s, 3, cfg),
+    "step": lambda: dynamics.step(s, 1, cfg),
+    "macro_plans 25 x 20": lambda: search.macro_plans(s, 20, cfg),
+    "feasible 27 x 3": lambda: dynamics.feasible(states, cfg),
+}
+out = {}
+for k, f in calls.items():
+    best = float("inf")
+    for _ in range(7):
+        t0 = time.thread_time_ns()
+        for _ in range(500):
+            f()
+        best = min(best, (time.thread_time_ns() - t0) / 500 / 1e3)
+    out[k] = round(best, 2)
+print(json.dumps({"funcs": out, "src": sys.modules[simulate.__module__].__file__}))
+"""
 SITE = "import json, sysconfig; p = sysconfig.get_paths(); print(json.dumps([p['purelib'], p['platlib']]))"  # noqa: E501
 NAMES = (
     "rollout",
@@ -103,14 +140,14 @@ NAMES = (
 )
 
 
-def run(tree: Path, python: str, seed: int) -> dict:
+def run(tree: Path, python: str, seed: int, code: str = CHILD) -> dict:
     q = subprocess.run([python, "-c", SITE], capture_output=True, text=True, check=True)
     path = os.pathsep.join([str(tree.resolve()), *dict.fromkeys(json.loads(q.stdout))])
     env = dict(os.environ, PYTHONPATH=path)
     for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         env[v] = "1"
     out = subprocess.run(
-        [python, "-S", "-c", CHILD, str(seed)],
+        [python, "-S", "-c", code, str(seed)],
         env=env,
         capture_output=True,
         text=True,
@@ -129,6 +166,7 @@ def main() -> None:
     ap.add_argument("--base", type=Path, required=True, help="the base source tree")
     ap.add_argument("--seeds", type=int, nargs="*", default=[0, 1])
     ap.add_argument("--reps", type=int, default=2, help="measurements per tree and seed")
+    ap.add_argument("--micro", action="store_true", help="also each function alone on fixed inputs")
     a = ap.parse_args()
     here = Path(__file__).resolve().parents[1]
     trees = {"base": a.base, "this": here}
@@ -153,6 +191,16 @@ def main() -> None:
             f" {med['base'][2]:8.2f} {med['this'][2]:8.2f}"
         )
     print(json.dumps({"seeds": a.seeds, "reps": a.reps, "load1": load}))
+    if a.micro:  # the best of 7 x 500 calls, per tree the median of reps processes
+        mic: dict[str, list[dict]] = {k: [] for k in trees}
+        for r in range(a.reps):
+            for name in ("base", "this") if r % 2 == 0 else ("this", "base"):
+                mic[name].append(run(trees[name], sys.executable, 0, MICRO))
+        print(f"{'alone, us a call':22s} {'base':>8s} {'this':>8s}")
+        for f in mic["base"][0]:
+            b, n = (statistics.median(x[f] for x in mic[k]) for k in ("base", "this"))
+            print(f"{f:22s} {b:8.2f} {n:8.2f}")
+        print(json.dumps({"micro_reps": a.reps, "load1": round(os.getloadavg()[0], 2)}))
 
 
 if __name__ == "__main__":
