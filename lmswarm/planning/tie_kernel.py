@@ -18,7 +18,7 @@ import numpy as np
 
 from lmswarm import _jit
 
-__all__ = ["nearest_tied", "tied_count"]
+__all__ = ["nearest_tied", "tied_count", "warm"]
 
 
 @_jit.njit
@@ -51,3 +51,11 @@ def nearest_tied(
             if k < 0 or d < dmin:
                 k, dmin = c, d
     return k
+
+
+def warm() -> None:
+    """Compile both loops (or load them from numba's disk cache) with one tiny call each, on
+    the types `methods.plan_information` passes."""
+    values, states = np.zeros(2), np.zeros((2, 1, 4))
+    tied_count(values, 0, 1e-3)
+    nearest_tied(values, 0, 1e-3, states, np.zeros(2))
