@@ -483,7 +483,20 @@ def _rb_marginals(  # noqa: PLR0912, PLR0915 (one compiled loop: a kernel calls 
                     V[0, u, n] *= rm
     nd = np.empty(N)
     hc = np.empty(N)
-    t = np.empty(Qb * srows.max())
+    # eq. 15 grouped by bearing row: the in-range particles of a node sorted by their row j
+    # (a counting sort, index order kept within a row), per row the rss-weight products
+    # T[q, s] = sum_n Pr[i_n, q] w_n[s] over the rows' bands, then p(q, r) += Pb[j, r] T[q, s]
+    gid = np.full(BX.shape[0], -1, dtype=np.int64)  # a row's group at this node, or -1
+    gj = np.empty(N, dtype=np.int64)  # each group's bearing row
+    gcnt = np.empty(N + 1, dtype=np.int64)  # its particles (then the groups' offsets)
+    glo = np.empty(N, dtype=np.int64)  # its band: the union of its particles' bands
+    ghi = np.empty(N, dtype=np.int64)
+    gof = np.empty(N, dtype=np.int64)  # each in-range particle's group
+    order = np.empty(N, dtype=np.int64)  # the in-range particles, group by group
+    T = np.empty(Qr * srows.max())
+    acc = np.empty(Qb * Qr * srows.max())  # a node's marginal, (Qb, qw, rows)
+    sd0 = np.empty(srows.max())  # a node's side sums: no-detection mass, E[H(Z | R)]
+    sd1 = np.empty(srows.max())
     for lev in range(Mlev):
         # the parents' normalized weights, particle-major, one row per class; below 1e-12
         # set to 0 (_normalize_rows)
@@ -510,15 +523,19 @@ def _rb_marginals(  # noqa: PLR0912, PLR0915 (one compiled loop: a kernel calls 
             k = p - start[lev]
             pp = par[p] if lev > 0 else 0
             rows = nw[p]
-            QR = Qb * rows
-            sd = side[roff[p] : roff[p + 1]]
+            # the side sums in contiguous rows (side's (rows, 2) block strides by 2), the same
+            # sums in the same order
+            for s in range(rows):
+                sd0[s] = 0.0
+                sd1[s] = 0.0
+            ng = 0
             for n in range(N):
                 i, j = I[p, n], J[p, n]
                 w = Wt[pp, n]
                 if i == zero:  # out of range: no detection for certain (nd 1, Hc 0)
                     nd[n], hc[n] = 1.0, 0.0
                     for s in range(rows):
-                        sd[s, 0] += w[s]
+                        sd0[s] += w[s]
                     continue
                 r2, b2 = np.float64(RH[i, 2]), np.float64(BX[j, 2])
                 d = min(max(1.0 - r2 * b2, 0.0), 1.0)  # CellTables.rows: nd, Hc
@@ -526,21 +543,69 @@ def _rb_marginals(  # noqa: PLR0912, PLR0915 (one compiled loop: a kernel calls 
                 h -= d * np.log(d) if d > 0 else 0.0
                 nd[n], hc[n] = d, h
                 for s in range(rows):
-                    sd[s, 0] += w[s] * d
-                    sd[s, 1] += w[s] * h
-                # p(q, r) += w Pb[r] Pr[q] over the particle's band: the block of node p is
-                # (qw, Qb, rows), so each q adds one contiguous run of Qb * rows
+                    sd0[s] += w[s] * d
+                    sd1[s] += w[s] * h
+                g = gid[j]
+                if g < 0:
+                    g = ng
+                    gid[j], gj[g], gcnt[g], glo[g], ghi[g] = g, j, 0, lo[i], hi[i]
+                    ng += 1
+                gcnt[g] += 1
+                glo[g] = min(glo[g], lo[i])
+                ghi[g] = max(ghi[g], hi[i])
+                gof[n] = g
+            # the counting sort: group g's particles at order[gcnt[g]:gcnt[g + 1]]
+            cum = 0
+            for g in range(ng):
+                c = gcnt[g]
+                gcnt[g] = cum
+                cum += c
+                gid[gj[g]] = -1
+            gcnt[ng] = cum
+            for n in range(N):
+                if I[p, n] != zero:
+                    g = gof[n]
+                    order[gcnt[g]] = n
+                    gcnt[g] += 1
+            for g in range(ng - 1, 0, -1):
+                gcnt[g] = gcnt[g - 1]
+            gcnt[0] = 0
+            wq_ = qw[p] * rows  # one bearing node's run of the accumulator
+            a_ = acc[: Qb * wq_]
+            for e in range(Qb * wq_):
+                a_[e] = 0.0
+            for g in range(ng):
+                u0, uw = glo[g], (ghi[g] - glo[g] + 1) * rows
+                tg = T[:uw]
+                for e in range(uw):
+                    tg[e] = 0.0
+                for m in range(gcnt[g], gcnt[g + 1]):
+                    n = order[m]
+                    i = I[p, n]
+                    w = Wt[pp, n]
+                    for q in range(lo[i], hi[i] + 1):
+                        pr = np.float64(RB[boff[i] + q])
+                        tq = T[(q - u0) * rows : (q - u0 + 1) * rows]
+                        for s in range(rows):
+                            tq[s] += pr * w[s]
+                # p(q, r) += Pb[j, r] T[q, s]: per bearing node one contiguous run
+                j = gj[g]
                 for r in range(Qb):
                     pb = np.float64(BX[j, 3 + r])
-                    tr = t[r * rows : (r + 1) * rows]
+                    seg = acc[r * wq_ + (u0 - qa[p]) * rows : r * wq_ + (u0 - qa[p]) * rows + uw]
+                    for e in range(uw):
+                        seg[e] += pb * tg[e]
+            for s in range(rows):
+                side[roff[p] + s, 0] = sd0[s]
+                side[roff[p] + s, 1] = sd1[s]
+            # the block of node p is (qw, Qb, rows): the accumulator's runs put in place
+            for q in range(qw[p]):
+                for r in range(Qb):
+                    at = off[p] + (q * Qb + r) * rows
+                    dst = buf[at : at + rows]
+                    src = acc[r * wq_ + q * rows : r * wq_ + (q + 1) * rows]
                     for s in range(rows):
-                        tr[s] = w[s] * pb
-                for q in range(lo[i], hi[i] + 1):
-                    pr = np.float64(RB[boff[i] + q])
-                    base = off[p] + (q - qa[p]) * QR
-                    seg = buf[base : base + QR]  # (indexing a view: no wraparound test, so
-                    for e in range(QR):  # the loop vectorizes; 5x faster)
-                        seg[e] += t[e] * pr
+                        dst[s] = src[s]
             if not last:  # the children's weights: the parent's times lik of each outcome
                 for u in range(nc[p]):
                     s = crep[coff[p] + u]
