@@ -193,3 +193,53 @@ def test_rows_of_equal_outcomes_are_computed_once_to_the_float64_formulas(bits, 
             same = bool(np.array_equal(root[s], root[t]))
             assert (wcls[woff[0] + s] == wcls[woff[0] + t]) == same
     assert nw.sum() < nrow.sum()
+
+
+def _run_decisions(sc: Scenario, seed: int, monkeypatch, every: int):
+    """The inputs of every ``every``-th information call of a paper run's planners (its
+    beliefs, the peers' fixed poses, the candidates), recorded as they are made."""
+    from lmswarm.planning import horizon
+    from lmswarm.sim.simulator import simulate
+
+    seen = []
+
+    def recording(model, X, W, fixed, keys, poses, S, rng, rule="bounded", tail=0):
+        seen.append(tuple(np.array(a) for a in (X, W, fixed, keys, poses)) + (S, tail))
+        return rb_information(model, X, W, fixed, keys, poses, S, rng, rule, tail)
+
+    monkeypatch.setattr(horizon, "rb_information", recording)
+    simulate(sc, seed=seed)
+    monkeypatch.setattr(horizon, "rb_information", rb_information)
+    return seen[::every]
+
+
+@needs_numba
+@pytest.mark.parametrize("bits", [1, 4, 8])
+def test_compiled_information_on_a_paper_runs_decisions_is_the_float64_formulas(bits, monkeypatch):
+    """The kernel sums eq. 15's marginal grouped by bearing row (per row the rss masses
+    times the weights, then times Pb: not the numpy path's order). On a paper run's own
+    decisions (4 agents, every 4th information call of the first 10 steps, seed 1: beliefs,
+    peers' plans and candidates as the planner passes them) the information stays within
+    the compiled path's bound of the float64 formulas, 1e-12 x max(|I|, 1 nat), and within
+    2e-11 relative where I > 1e-3 nat (measured: 1.1e-14 and 4.7e-12, the same as main's
+    order; the two orders differ by at most 3.7e-15 nat on 401 decisions at K = 1, 4, 8)."""
+    sc = Scenario().replace(quantizer={"bits": bits}, scenario={"n_steps": 10})
+    monkeypatch.setattr(_jit, "MODE", "numba")
+    decisions = _run_decisions(sc, 1, monkeypatch, every=4)
+    assert len(decisions) >= 8
+    model = SeekerModel(sc.seeker, sc.quantizer, sc.prior)
+    ref_model = _float64_model(sc)
+    informative = 0
+    for X, W, fixed, keys, poses, S, tail in decisions:
+        args = (X, W, fixed, keys, poses, S)
+        compiled, state = _run(model, args, "numba", monkeypatch, tail)
+        with monkeypatch.context() as m:
+            m.setattr(information, "_normalize_rows", _normalize_rows64)
+            ref, ref_state = _run(ref_model, args, "numpy", monkeypatch, tail)
+        assert state == ref_state
+        err = np.abs(compiled - ref)
+        assert np.all(err <= 1e-12 * np.maximum(np.abs(ref), 1.0)), err.max()
+        big = ref > 1e-3
+        assert np.all(err[big] <= 2e-11 * ref[big]), (err[big] / ref[big]).max()
+        informative += int(ref.max() > 0.05)
+    assert informative >= len(decisions) // 2  # mostly informative decisions
