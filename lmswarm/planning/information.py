@@ -453,7 +453,7 @@ def _rb_marginals(  # noqa: PLR0912, PLR0915 (one compiled loop: a kernel calls 
     for p in range(P):
         off[p + 1] = off[p] + Qb * qw[p] * nw[p]
         roff[p + 1] = roff[p] + nw[p]
-    buf = np.zeros(off[P])
+    buf = np.empty(off[P])  # every block written whole (from its accumulator, below)
     side = np.zeros((roff[P], 2))
     # the root's weights: W times the fixed poses' likelihoods of each class's outcomes
     V = np.empty((1, nr, N))
