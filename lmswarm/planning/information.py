@@ -374,7 +374,12 @@ def _rb_marginals(  # noqa: PLR0912, PLR0915 (one compiled loop: a kernel calls 
     These are :func:`_information`'s, :meth:`CellTables.rows`'s and ``lik``'s formulas
     summed in another order: a marginal over the in-range particles only and, for each, over
     the rss nodes where its row has mass (:func:`_bands`; the terms left out are 0), and the
-    conditioning weights carried as normalized products (eq. 19) rather than as logs.
+    conditioning weights carried as normalized products (eq. 19) rather than as logs. The
+    marginal is summed grouped by bearing row, p(q, r) = sum_j Pb[j, r] T_j[q] with T_j[q] =
+    sum over the particles n of row j of Pr[i_n, q] w_n: a particle costs band x rows
+    multiply-adds instead of band x Qb x rows, and each bearing row of a node its particles'
+    bands' union x Qb x rows (a paper run's node has ~150 particles in range on ~50 rows:
+    0.42-0.44 of the multiply-adds; ``docs/performance.md``, "Sixth round").
     """
     N = W.size
     Qb = BX.shape[1] - 3
