@@ -372,3 +372,19 @@ def test_hpd_and_ellipse_cover_a_gaussian_at_their_level():
     # binomial sd at 0.95 over 400 trials is 0.011: allow 3 sd; the KDE widens a little
     assert abs(hits_e / n - 0.95) < 0.033
     assert abs(hits_h / n - 0.95) < 0.033
+
+
+def test_mean_cov_is_mean_and_cov_bit_for_bit():
+    """``mean_cov`` (one normalization of the weights, one mean) gives ``mean()`` and
+    ``cov()`` bit for bit; the agent core's ``estimate`` reads it."""
+    sc = Scenario()
+    model = SeekerModel(sc.seeker, sc.quantizer, sc.prior)
+    rng = np.random.default_rng(6)
+    pf = ParticleFilter(model, sc.filter, sc.prior, sc.dynamics.area, rng)
+    for _ in range(50):
+        pf.X = rng.normal(0.0, rng.uniform(1.0, 500.0), (200, 3))
+        pf.lw = rng.normal(0.0, 3.0, 200)
+        pf.lw[rng.random(200) < 0.1] = -np.inf
+        m, C = pf.mean_cov()
+        np.testing.assert_array_equal(m, pf.mean())
+        np.testing.assert_array_equal(C, pf.cov())

@@ -239,3 +239,149 @@ def test_the_compiled_mh_sweep_scores_are_the_subset_calls_bit_for_bit(monkeypat
         np.testing.assert_array_equal(llnp, want_np)
         np.testing.assert_array_equal(acc, want_acc)
         np.testing.assert_array_equal(llp[ok], want_p[ok])
+
+
+def test_the_inline_hypot_is_the_c_librarys_bit_for_bit():
+    """``fusion_kernel._hypot`` (glibc's hypot algorithm, its two cases a select) against
+    ``np.hypot`` on 10^7 pairs: a swarm's offsets, every exponent, nearly equal and very
+    unequal pairs, signed zeros, subnormals, infinities and NaN; ``in_range`` uses it only
+    where the process's check (``hypot_is_the_c_librarys``) found the same."""
+    from lmswarm.model import fusion_kernel as fk
+
+    if not fk.hypot_is_the_c_librarys():
+        pytest.skip("this C library's hypot is not glibc's: in_range calls the library")
+    fk._bind()
+    rng = np.random.default_rng(24)
+    n = 2_000_000
+    a = rng.uniform(-1.0, 1.0, n)
+    cases = [
+        (rng.uniform(-1500.0, 1500.0, n), rng.uniform(-1500.0, 1500.0, n)),
+        (rng.standard_normal(n) * 10.0 ** rng.uniform(-12, 12, n), rng.standard_normal(n)),
+        (a, a * (1.0 + rng.standard_normal(n) * 1e-9)),
+        (a, a * 10.0 ** rng.uniform(-20, 0, n)),
+        (
+            np.ldexp(rng.uniform(0.5, 1.0, n), rng.integers(-1074, 1024, n)),
+            np.ldexp(rng.uniform(-1.0, 1.0, n), rng.integers(-1074, 1024, n)),
+        ),
+    ]
+    edge = np.array([0.0, -0.0, 5e-324, 2.0**-511, 2.0**511, 1.7e308, np.inf, -np.inf, np.nan])
+    cases.append((np.repeat(edge, edge.size), np.tile(edge, edge.size)))
+    for x, y in cases:
+        out, lib = np.empty_like(x), np.empty_like(x)
+        fk._hypot_pairs(x, y, out, lib)
+        with np.errstate(over="ignore"):
+            ref = np.hypot(x, y)
+        np.testing.assert_array_equal(out.view(np.int64), ref.view(np.int64))
+        np.testing.assert_array_equal(lib.view(np.int64), ref.view(np.int64))
+
+
+def test_fuse_batch_is_batch_prob_and_the_steps_after_it_bit_for_bit(monkeypatch):
+    """``fuse_batch`` (update's first reading of a batch in one call) gives the values of
+    ``batch_prob`` and of the numpy steps update takes after it: the floored measurements,
+    the batch log-likelihood, the predictive, lw + 1.0 ll_new and its ``ess_of``, ll +
+    ll_new, the count floored and whether any measurement needs the predictive check."""
+    from lmswarm.estimation.resampling import ess_of
+    from lmswarm.model.fusion_kernel import batch_prob, fuse_batch
+
+    monkeypatch.setattr(_jit, "MODE", "numba")
+    model, sc = _model()
+    rng = np.random.default_rng(19)
+    r = np.array([-60.0, 20.0, 30.0])
+    floor, rp = sc.filter.lik_floor, sc.filter.recovery_p
+    checked = 0
+    for M in (1, 2, 4, 13):
+        for far in (False, True):
+            X = _cloud(rng, 200, r)
+            poses, o = _measured(model, rng, M, r)
+            if far:  # a detection out of everyone's range: floored for every particle
+                poses[0, :2], o[0] = (5000.0, 5000.0), 0
+            W = rng.dirichlet(np.ones(200))
+            lw = rng.normal(0.0, 2.0, 200)
+            lw[rng.random(200) < 0.05] = -np.inf
+            ll = -rng.gamma(2.0, 30.0, 200)
+            got = fuse_batch(model, X, poses, o, floor, W, lw, ll, rp)
+            ll_new, lw1, ll1, floored, pred, ess, n_floored, check = got
+            _, f0, l0, p0 = batch_prob(model, X, poses, o, floor, W)
+            np.testing.assert_array_equal(floored, f0)
+            np.testing.assert_array_equal(ll_new, l0)
+            np.testing.assert_array_equal(pred, p0)
+            np.testing.assert_array_equal(lw1, lw + 1.0 * l0)
+            np.testing.assert_array_equal(ll1, ll + l0)
+            assert ess == ess_of(lw + 1.0 * l0)
+            assert n_floored == int(f0.sum())
+            assert check == bool((f0 | (p0 < rp)).any())
+            checked += check
+    assert 0 < checked < 8
+    with pytest.raises(IndexError):
+        fuse_batch(model, X, poses, np.full(M, 10_000), floor, W, lw, ll, rp)
+
+
+def test_mh_sweep_is_the_support_the_scores_and_the_moves_bit_for_bit(monkeypatch):
+    """``mh_sweep`` (an MH sweep's support test, scores and accepted moves in one call)
+    leaves U, ll and ll_new as ``_in_support``, ``mh_scores`` and the numpy assignments
+    leave them, bit for bit, and counts the accepted moves; with and without a batch."""
+    from lmswarm.model.fusion_kernel import history, mh_scores, mh_sweep
+
+    monkeypatch.setattr(_jit, "MODE", "numba")
+    model, sc = _model()
+    rng = np.random.default_rng(13)
+    r = np.array([80.0, -40.0, 20.0])
+    pf = ParticleFilter(model, sc.filter, sc.prior, sc.dynamics.area, np.random.default_rng(2))
+    pf._poses, pf._outcomes = _measured(model, rng, 300, r)
+    bp, bo = _measured(model, rng, 3, r)
+    floor = sc.filter.lik_floor
+    box = np.array([pf.area, *pf._la])
+    for poses, outcomes in ((bp, bo), (bp[:0], bo[:0])):
+        U = pf._to_u(_cloud(rng, 400, r))
+        Up = U + rng.normal(0.0, 40.0, U.shape) * [1.0, 1.0, 0.02]
+        Up[:25, 0] = pf.area + 1.0  # out of the support
+        Up[25:40, 2] = pf._la[1] + 0.1
+        Xp = pf._from_u(Up)
+        ll = model.loglik(pf._from_u(U), pf._poses, pf._outcomes, floor)
+        ll += rng.normal(0.0, 3.0, 400)
+        ll_new = rng.normal(-2.0, 1.0, 400)
+        log_u, phi = np.log(rng.random(400)), 0.37
+        batch = history(model, poses, outcomes)
+        hist = pf._history_tables()
+        ok = pf._in_support(Up)
+        llp, llnp, acc = mh_scores(model, Xp, ok, batch, hist, floor, log_u + ll, phi, ll_new)
+        want_U, want_ll, want_new = U.copy(), ll.copy(), ll_new.copy()
+        want_U[acc], want_ll[acc], want_new[acc] = Up[acc], llp[acc], llnp[acc]
+        n = mh_sweep(model, U, Up, Xp, ll, ll_new, log_u, phi, box, batch, hist, floor)
+        assert n == acc.sum() and 0 < n < ok.sum()
+        np.testing.assert_array_equal(U, want_U)
+        np.testing.assert_array_equal(ll, want_ll)
+        np.testing.assert_array_equal(ll_new, want_new)
+    with pytest.raises(ValueError, match="in place"):
+        mh_sweep(model, U[:, ::-1], Up, Xp, ll, ll_new, log_u, phi, box, batch, hist, floor)
+
+
+def test_compiled_ancestors_are_numpys_inverse_cdf_bit_for_bit(monkeypatch):
+    """``resampling._inverse_cdf`` compiled (``fusion_kernel.ancestors``): the indices of
+    np.cumsum / searchsorted(side="right") / the cap at N - 1, for weights with zeros, one
+    particle, uniforms on cdf values exactly (the ties), above the last one and NaN; a NaN
+    weight is left to numpy."""
+    from lmswarm.estimation import resampling
+    from lmswarm.model.fusion_kernel import ancestors
+
+    rng = np.random.default_rng(7)
+    for trial in range(400):
+        N = int(rng.choice([1, 2, 3, 17, 200, 1000]))
+        W = rng.dirichlet(np.full(N, rng.uniform(0.05, 2.0)))
+        W[rng.random(N) < 0.2] = 0.0
+        W = W / W.sum() if W.sum() > 0 else np.full(N, 1.0 / N)
+        M = int(rng.integers(1, 2 * N + 2))
+        u = np.sort(rng.random(M))
+        if trial % 3 == 0:  # uniforms on the cdf's values: ties go right
+            cdf = np.cumsum(W)
+            u = np.sort(np.concatenate([u, cdf[rng.integers(0, N, M)]]))
+        if trial % 7 == 0:
+            u = np.concatenate([u, [1.0, 1.5, np.nan]])
+        monkeypatch.setattr(resampling._jit, "MODE", "numpy")
+        want = resampling._inverse_cdf(u, W)
+        monkeypatch.setattr(resampling._jit, "MODE", "numba")
+        got = resampling._inverse_cdf(u, W)
+        assert got.dtype == want.dtype
+        np.testing.assert_array_equal(got, want)
+    W[0] = np.nan
+    assert ancestors(u, W) is None

@@ -142,3 +142,18 @@ def test_ess_invariant_to_constant_and_handles_minus_inf():
     np.testing.assert_allclose(ess_of(B), [ref, 300.0, ref], rtol=1e-12)
     np.testing.assert_allclose(normalize(B)[1], 1.0 / 300, rtol=1e-12)
     np.testing.assert_allclose(normalize(B)[2], normalize(lw), rtol=1e-12)
+
+
+def test_normalize_of_one_row_is_the_broadcast_form_bit_for_bit():
+    """The one-row path (scalar max and sum, the division in place) gives what the
+    broadcast form gives, bit for bit, with -inf log-weights and an all -inf row (NaN)."""
+    rng = np.random.default_rng(4)
+    for _ in range(300):
+        N = int(rng.integers(1, 2000))
+        lw = rng.normal(0.0, rng.uniform(0.01, 50.0), N) + rng.uniform(-1e3, 1e3)
+        lw[rng.random(N) < 0.1] = -np.inf
+        lw[int(rng.integers(N))] = 0.0
+        np.testing.assert_array_equal(normalize(lw), normalize(lw[None, :])[0])
+    with np.errstate(invalid="ignore"):
+        bad = np.full(5, -np.inf)
+        np.testing.assert_array_equal(normalize(bad), normalize(bad[None, :])[0])

@@ -315,8 +315,11 @@ class AgentCore:
 
     # -- estimates -----------------------------------------------------------------------------
     def estimate(self) -> tuple[np.ndarray, np.ndarray]:
-        """Weighted mean position ``(2,)`` and covariance ``(2, 2)`` of this agent's belief."""
-        return self.belief.mean(), self.belief.cov()
+        """Weighted mean position ``(2,)`` and covariance ``(2, 2)`` of this agent's belief
+        (from one normalization of the weights where the belief has ``mean_cov``, as
+        :class:`~lmswarm.estimation.filter.ParticleFilter` has: the same values)."""
+        both = getattr(self.belief, "mean_cov", None)
+        return both() if both is not None else (self.belief.mean(), self.belief.cov())
 
     # -- the planner's context (lmswarm.planning.methods.Context)
     # ---------------------------------------

@@ -47,6 +47,7 @@ from lmswarm import _jit
 from lmswarm.config import FilterConfig, PriorConfig
 from lmswarm.estimation.metrics import gaussian_entropy
 from lmswarm.estimation.resampling import ess_of, get_resampler, normalize, systematic
+from lmswarm.model import fusion_kernel
 from lmswarm.model.rss import mean_rss, rss_range
 from lmswarm.model.seeker import SeekerModel
 
@@ -110,6 +111,21 @@ class _Mixture(NamedTuple):
     own: np.ndarray
 
 
+class _Read(NamedTuple):
+    """What :meth:`ParticleFilter.update` reads of a batch first (:meth:`ParticleFilter._read`):
+    the batch log-likelihood ``ll_new : (N,)``, the floored measurements and the predictive
+    ``(B,)``, whether any measurement is a candidate for the predictive check, and (compiled
+    path) the first tempering stage's log-weights and ESS and the history's sum ll + ll_new
+    (None: formed where needed)."""
+
+    ll_new: np.ndarray
+    floored: np.ndarray
+    pred: np.ndarray
+    check: bool
+    first: tuple[np.ndarray, float] | None
+    ll_sum: np.ndarray | None
+
+
 class ParticleFilter:
     """Belief of one agent: particles ``X : (N, 3)`` and log-weights ``lw : (N,)``."""
 
@@ -124,9 +140,7 @@ class ParticleFilter:
     ):
         self.model = model
         if _jit.enabled():  # the compiled likelihood loaded now, not in the first fusion
-            from lmswarm.model.fusion_kernel import warm
-
-            warm(model)
+            fusion_kernel.warm(model)
         self.cfg = cfg
         self.prior = prior
         self.area = area
@@ -197,6 +211,14 @@ class ParticleFilter:
         d = self.X[:, :2] - W @ self.X[:, :2]
         return (d * W[:, None]).T @ d
 
+    def mean_cov(self) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`mean` and :meth:`cov` from one normalization of the weights and one mean
+        (what each forms, so the same values)."""
+        W = self.W
+        m = W @ self.X[:, :2]
+        d = self.X[:, :2] - m
+        return m, (d * W[:, None]).T @ d
+
     def entropy(self) -> float:
         """Entropy of a Gaussian fitted to the weighted positions, in nats.
 
@@ -256,45 +278,38 @@ class ParticleFilter:
         outcomes = np.asarray(outcomes, dtype=np.int64).reshape(-1)
         if outcomes.size == 0:
             return
-        floor = self.cfg.lik_floor
-        if _jit.enabled():  # the same quantities from the compiled likelihood, in two loops
-            from lmswarm.model.fusion_kernel import batch_prob
-
-            p, floored, ll_new, pred = batch_prob(
-                self.model, self.X, poses, outcomes, floor, self.W
-            )
-        else:
-            p = self.model.prob(self.X, poses, outcomes)  # (N, B)
-            floored = np.all(p <= floor, axis=0)
-            with np.errstate(divide="ignore"):
-                ll_new = np.log(np.maximum(p, floor)).sum(axis=1)  # as SeekerModel.loglik
-            pred = self.W @ p
-        self.n_floored += int(floored.sum())
+        cfg = self.cfg
+        ll_new, floored, pred, check, first, ll_sum = self._read(poses, outcomes)
         # the tail is at least p_pred(o) = sum_n W_n p(o | r_n): test only the unlikely ones
-        bad = floored | (pred < self.cfg.recovery_p)
-        if bad.any():
-            bad[bad] = self.predictive_tail(poses[bad], outcomes[bad]) < self.cfg.recovery_p
-            bad |= floored
-        if bad.any() and self.cfg.recovery_p > 0:
-            self.ll = self.ll + ll_new
-            self._poses = np.concatenate([self._poses, poses])
-            self._outcomes = np.concatenate([self._outcomes, outcomes])
-            self._reseed(self._anchors(poses[bad], outcomes[bad]))
-            self.n_recoveries += 1
-            if np.any(self.predictive_tail(poses[bad], outcomes[bad]) < self.cfg.recovery_p):
-                self.n_unresolved += 1
-            return
-        thr = self.cfg.ess_threshold * self.N
+        if check:
+            bad = floored | (pred < cfg.recovery_p)
+            if bad.any():
+                bad[bad] = self.predictive_tail(poses[bad], outcomes[bad]) < cfg.recovery_p
+                bad |= floored
+            if bad.any() and cfg.recovery_p > 0:
+                self.ll = self.ll + ll_new if ll_sum is None else ll_sum
+                self._poses = np.concatenate([self._poses, poses])
+                self._outcomes = np.concatenate([self._outcomes, outcomes])
+                self._reseed(self._anchors(poses[bad], outcomes[bad]))
+                self.n_recoveries += 1
+                if np.any(self.predictive_tail(poses[bad], outcomes[bad]) < cfg.recovery_p):
+                    self.n_unresolved += 1
+                return
+        thr = cfg.ess_threshold * self.N
         phi = 0.0
         ess_final = None  # ESS of the final lw when the last stage computed it
         for _ in range(100):  # tempering stages; each keeps ESS at the threshold
             rest = 1.0 - phi
-            lw = self.lw + rest * ll_new
-            if not self.cfg.tempering or (ess_final := ess_of(lw)) >= thr:
+            if first is not None:  # the stage from phi = 0, rest = 1.0: formed above
+                lw, ess = first
+                first = None
+            else:
+                lw, ess = self.lw + rest * ll_new, None
+            if not cfg.tempering or (ess_final := ess_of(lw) if ess is None else ess) >= thr:
                 self.lw = lw
                 phi = 1.0
                 break
-            ess_final = None
+            ess_final = ll_sum = None
             delta = self._bisect(ll_new, rest, thr)
             self.lw = self.lw + delta * ll_new
             phi += delta
@@ -302,11 +317,38 @@ class ParticleFilter:
         if phi < 1.0:  # pathological: finish in one go
             self.lw = self.lw + (1.0 - phi) * ll_new
             ess_final = None
-        self.ll = self.ll + ll_new
+        self.ll = self.ll + ll_new if ll_sum is None else ll_sum
         self._poses = np.concatenate([self._poses, poses])
         self._outcomes = np.concatenate([self._outcomes, outcomes])
         if (ess_of(self.lw) if ess_final is None else ess_final) < thr:
             self._resample_move(np.zeros(self.N), 1.0, poses[:0], outcomes[:0])
+
+    def _read(self, poses: np.ndarray, outcomes: np.ndarray) -> _Read:
+        """The batch's log-likelihood, floored measurements and predictive (counting the
+        floored ones), and on the compiled path the first tempering stage (phi = 0 -> 1)
+        and the history's sum, formed in the same call (:func:`fusion_kernel.fuse_batch`)."""
+        floor = self.cfg.lik_floor
+        if _jit.enabled():
+            ll_new, lw1, ll_sum, floored, pred, ess1, n_floored, check = fusion_kernel.fuse_batch(
+                self.model,
+                self.X,
+                poses,
+                outcomes,
+                floor,
+                self.W,
+                self.lw,
+                self.ll,
+                self.cfg.recovery_p,
+            )
+            self.n_floored += n_floored
+            return _Read(ll_new, floored, pred, check, (lw1, ess1), ll_sum)
+        p = self.model.prob(self.X, poses, outcomes)  # (N, B)
+        floored = np.all(p <= floor, axis=0)
+        with np.errstate(divide="ignore"):
+            ll_new = np.log(np.maximum(p, floor)).sum(axis=1)  # as SeekerModel.loglik
+        pred = self.W @ p
+        self.n_floored += int(floored.sum())
+        return _Read(ll_new, floored, pred, True, None, None)
 
     def predictive_tail(self, poses: np.ndarray, outcomes: np.ndarray) -> np.ndarray:
         """Tail probability of each outcome under the cloud's predictive, ``(B,)``.
@@ -526,10 +568,8 @@ class ParticleFilter:
         an upper bound of the full one) once its partial sum falls below its ``t``."""
         P, O, floor = self._poses, self._outcomes, self.cfg.lik_floor
         if _jit.enabled():  # the same sums and stops, in one compiled loop
-            from lmswarm.model.fusion_kernel import pair_loglik
-
             chunks = list(_newest_first(O.size, *_MH_CHUNKS))
-            return pair_loglik(self.model, X, P, O, floor, chunks, t)
+            return fusion_kernel.pair_loglik(self.model, X, P, O, floor, chunks, t)
         ll, alive = np.zeros(len(X)), np.ones(len(X), dtype=bool)
         for ch in _newest_first(O.size, *_MH_CHUNKS):
             if not alive.any():
@@ -542,9 +582,7 @@ class ParticleFilter:
         """Largest delta in (0, hi] with ESS(lw + delta ll_new) >= thr (bisection); the 30
         steps in one compiled loop where ``_jit.enabled()``."""
         if _jit.enabled():
-            from lmswarm.model.fusion_kernel import ess_line
-
-            return max(ess_line(self.lw, ll_new, 0.0, hi, thr, 30), 1e-6)
+            return max(fusion_kernel.ess_line(self.lw, ll_new, 0.0, hi, thr, 30), 1e-6)
         lo = 0.0
         for _ in range(30):
             mid = 0.5 * (lo + hi)
@@ -567,11 +605,10 @@ class ParticleFilter:
         self.n_resample += 1
         U = self._to_u(self.X)
         floor = self.cfg.lik_floor
-        if _jit.enabled():  # the batch and the history read once for the sweeps
-            from lmswarm.model.fusion_kernel import history, mh_scores
-
-            batch = history(self.model, poses, outcomes)
+        if compiled := _jit.enabled():  # the batch and the history read once for the sweeps
+            batch = fusion_kernel.history(self.model, poses, outcomes)
             hist = self._history_tables()
+            box = np.array([self.area, *self._la])  # _in_support's bounds
         for _ in range(self.cfg.moves):
             h = self.h
             Sig = _cov(U) + _MH_RIDGE
@@ -580,17 +617,17 @@ class ParticleFilter:
             except np.linalg.LinAlgError:
                 Lc = np.diag(np.sqrt(np.maximum(np.diag(Sig), 1e-12)))
             Up = U + h * self.rng.standard_normal(U.shape) @ Lc.T
+            if compiled:  # the support, the scores and the moves in one call
+                Xp = self._from_u(Up)
+                log_u = np.log(self.rng.random(self.N))
+                n_acc = fusion_kernel.mh_sweep(
+                    self.model, U, Up, Xp, self.ll, ll_new, log_u, phi, box, batch, hist, floor
+                )
+                self._adapt(n_acc / self.N)  # acc.mean(): the count over N
+                continue
             ok = self._in_support(Up)
             Xp = self._from_u(Up)
             log_u = np.log(self.rng.random(self.N))
-            if _jit.enabled():  # the same scores, in two kernel calls on the whole cloud
-                base = log_u + self.ll
-                llp, llnp, acc = mh_scores(
-                    self.model, Xp, ok, batch, hist, floor, base, phi, ll_new
-                )
-                U[acc], self.ll[acc], ll_new[acc] = Up[acc], llp[acc], llnp[acc]
-                self._adapt(float(acc.mean()))
-                continue
             llp = np.full(self.N, -np.inf)
             llnp = np.zeros(self.N)
             acc = np.zeros(self.N, dtype=bool)
@@ -614,17 +651,15 @@ class ParticleFilter:
         acceptance 0.4 (each sweep, with its h fixed, leaves the posterior invariant)."""
         self.n_moves += 1
         self.accepted += (rate - self.accepted) / self.n_moves
-        if self.cfg.bandwidth == 0.0:
-            self.h = float(np.clip(self.h * np.exp(rate - 0.4), 0.05, 2.0))
+        if self.cfg.bandwidth == 0.0:  # np.clip's value on a number: min(max(h, lo), hi)
+            self.h = float(min(max(self.h * np.exp(rate - 0.4), 0.05), 2.0))
 
     def _history_tables(self):
         """:func:`~lmswarm.model.fusion_kernel.history` of the measurement history, made
         once per history (the compiled MH sweeps read it)."""
         cached = self.__dict__.get("_hist")
         if cached is None or cached[0] is not self._outcomes:
-            from lmswarm.model.fusion_kernel import history
-
             chunks = list(_newest_first(self._outcomes.size, *_MH_CHUNKS))
-            tables = history(self.model, self._poses, self._outcomes, chunks)
+            tables = fusion_kernel.history(self.model, self._poses, self._outcomes, chunks)
             cached = self._hist = (self._outcomes, tables)
         return cached[1]

@@ -12,12 +12,17 @@ from collections.abc import Callable
 import numpy as np
 
 from lmswarm import _jit, registry
+from lmswarm.model import fusion_kernel
 from lmswarm.registry import Registry
 
 
 def normalize(lw: np.ndarray) -> np.ndarray:
     """Normalized weights ``W = exp(lw) / sum exp(lw)`` of log-weights ``lw : (..., N)``, along
     the last axis; max-subtracted, so no overflow, and -inf log-weights give W = 0."""
+    if type(lw) is np.ndarray and lw.ndim == 1:  # the same operations on one row, in place
+        w = np.exp(lw - np.maximum.reduce(lw))
+        w /= np.add.reduce(w)
+        return w
     w = np.exp(lw - np.maximum.reduce(lw, axis=-1, keepdims=True))
     return w / np.add.reduce(w, axis=-1, keepdims=True)
 
@@ -27,9 +32,7 @@ def ess_of(lw: np.ndarray) -> float:
     compiled (:func:`lmswarm.model.fusion_kernel.ess_line`) for 1-D input where
     ``_jit.enabled()``."""
     if lw.ndim == 1 and _jit.enabled():
-        from lmswarm.model.fusion_kernel import ess_line
-
-        return ess_line(lw, lw, 0.0, 0.0, 0.0, 0)
+        return fusion_kernel.ess_line(lw, lw, 0.0, 0.0, 0.0, 0)
     # the ufuncs' reductions directly (np.max, np.sum wrap them in Python; the filter's
     # tempering bisection calls this 30 times a stage)
     w = np.exp(lw - np.maximum.reduce(lw, axis=-1, keepdims=True))
@@ -38,7 +41,11 @@ def ess_of(lw: np.ndarray) -> float:
 
 
 def _inverse_cdf(u: np.ndarray, W: np.ndarray) -> np.ndarray:
-    """Ancestors for sorted uniforms ``u : (M,)`` under weights ``W : (N,)``."""
+    """Ancestors for sorted uniforms ``u : (M,)`` under weights ``W : (N,)``; in one compiled
+    loop (:func:`lmswarm.model.fusion_kernel.ancestors`, the same indices) where
+    ``_jit.enabled()``."""
+    if _jit.enabled() and (idx := fusion_kernel.ancestors(u, W)) is not None:
+        return idx
     cdf = np.cumsum(W)
     cdf[-1] = 1.0
     return np.minimum(np.searchsorted(cdf, u, side="right"), W.size - 1)

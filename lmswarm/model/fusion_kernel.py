@@ -29,17 +29,22 @@ runs today's numpy path.
 from __future__ import annotations
 
 import math
+from typing import Any, cast
 
 import numpy as np
 
 from lmswarm import _jit
 
 __all__ = [
+    "ancestors",
     "batch_prob",
     "ess_line",
+    "fuse_batch",
     "history",
+    "hypot_is_the_c_librarys",
     "in_range",
     "mh_scores",
+    "mh_sweep",
     "pair_loglik",
     "pair_prob",
     "warm",
@@ -52,6 +57,13 @@ _LN10 = math.log(10.0)
 _HALF_PI = 0.5 * math.pi
 # atan(i / 8), i = 0..8: the nodes of the kernel's arctangent (a constant array to numba)
 _ATAN_NODES = np.array([math.atan(i / 8.0) for i in range(9)])
+
+# numba compiles a kernel's call of another kernel from the callee's numba dispatcher, read
+# from this module's globals when the caller is first compiled: :func:`_bind` sets these
+_hypot_nb: Any = None
+_kernel_nb: Any = None
+_batch_stats_nb: Any = None
+_ess_line_nb: Any = None
 
 
 @_jit.njit
@@ -216,6 +228,77 @@ def _kernel(  # noqa: PLR0912, PLR0915 (one loop, numba compiles it whole)
                 break
 
 
+_HYPOT_BIG = 2.0**511  # glibc's hypot scales beyond these (LARGE_VAL, TINY_VAL, EPS)
+_HYPOT_TINY = 2.0**-511
+_HYPOT_EPS = 2.0**-54
+
+
+@_jit.njit
+def _hypot(x: float, y: float) -> float:
+    """hypot(x, y) as the C library here forms it (glibc >= 2.35, its non-FMA kernel: the
+    square root of ax^2 + ay^2 corrected by one Newton step on the error terms, Borges
+    2019), with its two cases as a select instead of a branch: 4-5 ns against its 16-18 ns
+    call, the same value bit for bit (:func:`hypot_is_the_c_librarys` checks it before
+    :func:`in_range` uses it; ``tests/test_fusion_kernel.py`` on 10^7 pairs). Huge, tiny,
+    very unequal and non-finite arguments are the library's own call."""
+    x, y = abs(x), abs(y)
+    ax, ay = (y, x) if x < y else (x, y)  # as glibc orders them: a NaN falls to the call
+    if ax > _HYPOT_BIG or ay < _HYPOT_TINY or not ay > ax * _HYPOT_EPS:
+        return math.hypot(x, y)
+    h = math.sqrt(ax * ax + ay * ay)
+    d1 = h - ay  # h <= 2 ay: the two sides' terms
+    s1 = ax * (2.0 * d1 - ax) + (d1 - 2.0 * (ax - ay)) * d1
+    d2 = h - ax  # else
+    s2 = 2.0 * d2 * (ax - 2.0 * ay) + ((4.0 * d2 - ay) * ay + d2 * d2)
+    return h - (s1 if h <= 2.0 * ay else s2) / (2.0 * h)
+
+
+@_jit.njit
+def _hypot_pairs(x: np.ndarray, y: np.ndarray, out: np.ndarray, lib: np.ndarray) -> None:
+    """:func:`_hypot` and the C library's hypot of each pair, into ``out`` and ``lib``."""
+    for i in range(x.size):
+        out[i] = _hypot_nb(x[i], y[i])
+        lib[i] = math.hypot(x[i], y[i])
+
+
+_hypot_ok: list[bool] = []
+
+
+def hypot_is_the_c_librarys() -> bool:
+    """Whether :func:`_hypot` gives numpy's ``np.hypot`` (the C library's) bit for bit on a
+    fixed sample: 200,000 pairs at the scales of a swarm's geometry and over the whole
+    exponent range, equal, nearly equal and very unequal pairs, zeros, infinities and NaN
+    (checked once per process; where it does not, :func:`in_range` calls the library)."""
+    if not _hypot_ok:
+        rng = np.random.default_rng(20261221)
+        n = 25_000
+        u = rng.uniform(-1.0, 1.0, n)
+        xs = [
+            rng.uniform(-2000.0, 2000.0, n),
+            rng.standard_normal(n) * 10.0 ** rng.uniform(-8.0, 8.0, n),
+            u,
+            np.ldexp(rng.uniform(0.5, 1.0, n), rng.integers(-1070, 1024, n)),
+        ]
+        ys = [
+            rng.uniform(-2000.0, 2000.0, n),
+            rng.standard_normal(n) * 10.0 ** rng.uniform(-8.0, 8.0, n),
+            u * (1.0 + rng.standard_normal(n) * 1e-8),
+            np.ldexp(rng.uniform(0.5, 1.0, n), rng.integers(-1070, 1024, n)),
+        ]
+        edge = np.array([0.0, -0.0, 1.0, np.inf, -np.inf, np.nan, 5e-324, 1.8e308, 3.0, 4.0])
+        x = np.concatenate([*xs, *ys, np.repeat(edge, edge.size)])
+        y = np.concatenate([*ys, *xs, np.tile(edge, edge.size)])
+        out, lib = np.empty_like(x), np.empty_like(x)
+        _hypot_pairs(x, y, out, lib)
+        with np.errstate(over="ignore"):
+            ref = np.hypot(x, y)
+        _hypot_ok.append(
+            bool(np.array_equal(out.view(np.int64), ref.view(np.int64)))
+            and bool(np.array_equal(lib.view(np.int64), ref.view(np.int64)))
+        )
+    return _hypot_ok[0]
+
+
 @_jit.njit
 def _near(
     X: np.ndarray,
@@ -226,12 +309,14 @@ def _near(
     dist: np.ndarray,
     dx: np.ndarray,
     dy: np.ndarray,
+    inline: bool,
 ) -> int:
     """:meth:`SeekerModel.in_range <lmswarm.model.seeker.SeekerModel.in_range>` in one loop:
     writes the pairs closer than ``R`` (their flat index into ``(P, N)``, distance, dx, dy) to
     the front of ``k``, ``dist``, ``dx``, ``dy`` (``(P N,)`` each) in index order and returns
     how many. The same operations as the numpy path (the squared distance below ``R2`` first,
-    then the C library's hypot, which numpy calls too), so the same pairs and values."""
+    then the C library's hypot, which numpy calls too: :func:`_hypot` where ``inline``), so
+    the same pairs and values."""
     N, n_near = X.shape[0], 0
     for p in range(poses.shape[0]):
         px, py = poses[p, 0], poses[p, 1]
@@ -239,7 +324,7 @@ def _near(
             ddx = X[n, 0] - px
             ddy = X[n, 1] - py
             if ddx * ddx + ddy * ddy < R2:
-                d = math.hypot(ddx, ddy)
+                d = _hypot_nb(ddx, ddy) if inline else math.hypot(ddx, ddy)
                 if d < R:
                     k[n_near] = p * N + n
                     dist[n_near] = d
@@ -257,7 +342,8 @@ def in_range(model, X: np.ndarray, poses: np.ndarray):
     k, dist = np.empty(size, dtype=np.int64), np.empty(size)
     dx, dy = np.empty(size), np.empty(size)
     R = float(model.cfg.range_max)
-    n = _near(X, P, R, (R * R) * (1.0 + 1e-9), k, dist, dx, dy)
+    _bind()
+    n = _near(X, P, R, (R * R) * (1.0 + 1e-9), k, dist, dx, dy, hypot_is_the_c_librarys())
     return k[:n], dist[:n], dx[:n], dy[:n]
 
 
@@ -359,11 +445,8 @@ def _G_table(model) -> np.ndarray:
 def _cells(model, outcomes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The cells ``(4, M)`` of ``outcomes : (M,)`` (:attr:`SeekerModel._cells`) and their
     detection flags ``(M,)``."""
-    table = model.__dict__.get("_fusion_cells")
-    if table is None:
-        table = model._fusion_cells = np.stack(model._cells)
     o = np.asarray(outcomes, dtype=np.int64).reshape(-1)
-    return table.take(o, axis=1), o != model.NO_DET
+    return _cell_table(model).take(o, axis=1), o != model.NO_DET
 
 
 def _poses(poses: np.ndarray) -> np.ndarray:
@@ -471,6 +554,277 @@ def mh_scores(
     return llp, llnp, acc
 
 
+def _bind() -> None:
+    """Set the dispatchers the compound kernels call (once per process, before the first
+    call of any of them)."""
+    global _hypot_nb, _kernel_nb, _batch_stats_nb, _ess_line_nb  # noqa: PLW0603 (numba reads them)
+    if _kernel_nb is None:
+        _hypot_nb = cast(Any, _hypot).dispatcher()
+        _batch_stats_nb = cast(Any, _batch_stats).dispatcher()
+        _ess_line_nb = cast(Any, ess_line).dispatcher()
+        _kernel_nb = cast(Any, _kernel).dispatcher()
+
+
+def _cell_table(model) -> np.ndarray:
+    """The model's outcome cells ``(4, n_outcomes)`` (:attr:`SeekerModel._cells` stacked;
+    cached on the model)."""
+    table = model.__dict__.get("_fusion_cells")
+    if table is None:
+        table = model._fusion_cells = np.stack(model._cells)
+    return table
+
+
+@_jit.njit
+def _fuse_batch(
+    X: np.ndarray,
+    poses: np.ndarray,
+    table: np.ndarray,
+    outcomes: np.ndarray,
+    no_det: int,
+    par: np.ndarray,
+    GdG: np.ndarray,
+    W: np.ndarray,
+    lw: np.ndarray,
+    ll: np.ndarray,
+    floor: float,
+    recovery_p: float,
+    ll_new: np.ndarray,
+    lw1: np.ndarray,
+    ll1: np.ndarray,
+    floored: np.ndarray,
+    pred: np.ndarray,
+) -> tuple[float, int, bool, bool]:
+    """What ``ParticleFilter.update`` computes of a batch before it tempers, in one call:
+    :func:`batch_prob`'s loops (the cells gathered as :func:`_cells` takes them, the
+    probabilities of :func:`pair_prob`, then :func:`_batch_stats`: ``floored``, ``ll_new``,
+    ``pred``), then the first stage's log-weights ``lw1 = lw + 1.0 ll_new``, the history's
+    ``ll1 = ll + ll_new`` and ESS(lw1) (:func:`ess_line`, as ``resampling.ess_of``). Returns
+    the ESS, the number floored, whether any measurement is floored or has ``pred <
+    recovery_p`` (update's candidates for the predictive check) and False where an outcome
+    is not an index of ``table`` (nothing else is then written)."""
+    N, M, n_cells = X.shape[0], outcomes.size, table.shape[1]
+    cells = np.empty((4, M))
+    det = np.empty(M, dtype=np.bool_)
+    for m in range(M):
+        o = outcomes[m]
+        if o < -n_cells or o >= n_cells:
+            return 0.0, 0, False, False
+        j = o + n_cells if o < 0 else o  # np.take's negative indices
+        for k in range(4):
+            cells[k, m] = table[k, j]
+        det[m] = o != no_det
+    chunks = np.zeros((1, 2), dtype=np.int64)
+    chunks[0, 1] = M
+    p = np.empty((N, M))
+    one = np.zeros(N)
+    _kernel_nb(X, poses, cells, det, chunks, one, par, GdG, p, one, np.ones(N, dtype=np.bool_))
+    _batch_stats_nb(p, floor, W, floored, ll_new, pred)
+    n_floored, bad = 0, False
+    for m in range(M):
+        n_floored += floored[m]
+        bad = bad or floored[m] or pred[m] < recovery_p
+    for n in range(N):
+        lw1[n] = lw[n] + 1.0 * ll_new[n]
+        ll1[n] = ll[n] + ll_new[n]
+    return _ess_line_nb(lw1, lw1, 0.0, 0.0, 0.0, 0), n_floored, bad, True
+
+
+def fuse_batch(
+    model,
+    X: np.ndarray,
+    poses: np.ndarray,
+    outcomes: np.ndarray,
+    floor: float,
+    W: np.ndarray,
+    lw: np.ndarray,
+    ll: np.ndarray,
+    recovery_p: float,
+):
+    """``ParticleFilter.update``'s first reading of a batch ``poses : (M, 3)``, ``outcomes :
+    (M,)`` by the cloud ``X : (N, 3)`` with weights ``W``, log-weights ``lw`` and history
+    log-likelihoods ``ll`` (``(N,)`` each), in one compiled call (:func:`_fuse_batch`):
+    the values of :func:`batch_prob` and of the numpy steps after it, bit for bit. Returns
+    ``ll_new``, ``lw1 = lw + 1.0 ll_new``, ``ll1 = ll + ll_new`` (``(N,)``), ``floored``,
+    ``pred`` (``(M,)``), ESS(lw1), the number floored and whether any measurement is a
+    candidate for the predictive check (floored, or ``pred < recovery_p``)."""
+    X = np.ascontiguousarray(X, dtype=float)
+    P = _poses(poses)
+    o = np.ascontiguousarray(outcomes, dtype=np.int64).reshape(-1)
+    N, M = X.shape[0], o.size
+    ll_new, lw1, ll1 = np.empty(N), np.empty(N), np.empty(N)
+    floored, pred = np.empty(M, dtype=np.bool_), np.empty(M)
+    table = _cell_table(model)
+    _bind()
+    ess, n_floored, bad, valid = _fuse_batch(
+        X,
+        P,
+        table,
+        o,
+        int(model.NO_DET),
+        _constants(model, 0.0),
+        _G_table(model),
+        np.ascontiguousarray(W, dtype=float),
+        np.ascontiguousarray(lw, dtype=float),
+        np.ascontiguousarray(ll, dtype=float),
+        float(floor),
+        float(recovery_p),
+        ll_new,
+        lw1,
+        ll1,
+        floored,
+        pred,
+    )
+    if not valid:
+        table.take(o, axis=1)  # raises the IndexError np.take raises
+    return ll_new, lw1, ll1, floored, pred, ess, int(n_floored), bool(bad)
+
+
+@_jit.njit
+def _mh_sweep(
+    U: np.ndarray,
+    Up: np.ndarray,
+    Xp: np.ndarray,
+    ll: np.ndarray,
+    ll_new: np.ndarray,
+    log_u: np.ndarray,
+    phi: float,
+    box: np.ndarray,
+    bP: np.ndarray,
+    bcells: np.ndarray,
+    bdet: np.ndarray,
+    bch: np.ndarray,
+    hP: np.ndarray,
+    hcells: np.ndarray,
+    hdet: np.ndarray,
+    hch: np.ndarray,
+    par: np.ndarray,
+    GdG: np.ndarray,
+) -> int:
+    """One MH sweep after its proposals are drawn, in one call: the support test of ``Up``
+    (``ParticleFilter._in_support``'s comparisons, ``box`` = (area, log alpha min, max)),
+    :func:`mh_scores`'s two kernel calls and bar, and the accepted moves written in place
+    (``U[acc], ll[acc], ll_new[acc] = Up[acc], llp[acc], llnp[acc]``). Returns how many
+    were accepted."""
+    N = U.shape[0]
+    a, la0, la1 = box[0], box[1], box[2]
+    ok = np.empty(N, dtype=np.bool_)
+    for n in range(N):
+        ok[n] = abs(Up[n, 0]) <= a and abs(Up[n, 1]) <= a and Up[n, 2] >= la0 and Up[n, 2] <= la1
+    empty = np.empty((0, 0))
+    llnp = np.zeros(N)
+    if bdet.size:
+        _kernel_nb(Xp, bP, bcells, bdet, bch, np.full(N, -np.inf), par, GdG, empty, llnp, ok.copy())
+    t = np.empty(N)
+    for n in range(N):
+        t[n] = (log_u[n] + ll[n]) + phi * (ll_new[n] - llnp[n])
+    llp = np.zeros(N)
+    acc = ok.copy()
+    _kernel_nb(Xp, hP, hcells, hdet, hch, t, par, GdG, empty, llp, acc)
+    n_acc = 0
+    for n in range(N):
+        if acc[n] and llp[n] > t[n]:
+            for i in range(3):
+                U[n, i] = Up[n, i]
+            ll[n] = llp[n]
+            ll_new[n] = llnp[n]
+            n_acc += 1
+    return n_acc
+
+
+def mh_sweep(
+    model,
+    U: np.ndarray,
+    Up: np.ndarray,
+    Xp: np.ndarray,
+    ll: np.ndarray,
+    ll_new: np.ndarray,
+    log_u: np.ndarray,
+    phi: float,
+    box: np.ndarray,
+    batch,
+    hist,
+    floor: float,
+) -> int:
+    """One MH sweep of ``ParticleFilter._resample_move`` once its proposals ``Up`` (u-space)
+    and ``Xp`` (their particles) and uniforms ``log_u`` are drawn: the support (``box`` =
+    area, log alpha min, max), the scores and bar of :func:`mh_scores` and the accepted
+    moves applied to ``U : (N, 3)``, ``ll``, ``ll_new`` (``(N,)``; in place, so they must be
+    C-ordered float64), in one compiled call (:func:`_mh_sweep`); the same values bit for
+    bit. Returns the number of accepted moves."""
+    for a in (U, ll, ll_new):
+        if a.dtype != np.float64 or not a.flags.c_contiguous or not a.flags.writeable:
+            raise ValueError("mh_sweep writes U, ll and ll_new in place: C-ordered float64")
+    bP, bcells, bdet, bch = batch
+    hP, hcells, hdet, hch = hist
+    _bind()
+    return int(
+        _mh_sweep(
+            U,
+            np.ascontiguousarray(Up, dtype=float),
+            np.ascontiguousarray(Xp, dtype=float),
+            ll,
+            ll_new,
+            np.ascontiguousarray(log_u, dtype=float),
+            float(phi),
+            box,
+            bP,
+            bcells,
+            bdet,
+            bch,
+            hP,
+            hcells,
+            hdet,
+            hch,
+            _constants(model, floor),
+            _G_table(model),
+        )
+    )
+
+
+@_jit.njit
+def _ancestors(u: np.ndarray, W: np.ndarray, out: np.ndarray) -> bool:
+    """``resampling._inverse_cdf`` in one loop: the cumulative sum of ``W`` left to right
+    (``np.cumsum``'s order) with its last value set to 1, then for each ``u`` the index of
+    the first cdf value above it (``np.searchsorted(..., side="right")``, by bisection: one
+    answer on a sorted cdf, and NaN u's go to the end as numpy's NaN-last order puts them),
+    capped at N - 1, into ``out``. Returns False, writing nothing, where the cdf has a NaN
+    (numpy's order of NaN then decides: the caller runs numpy's own)."""
+    N = W.size
+    cdf = np.empty(N)
+    s = W[0]
+    cdf[0] = s
+    for i in range(1, N):
+        s = s + W[i]
+        cdf[i] = s
+    cdf[N - 1] = 1.0
+    for i in range(N):
+        if cdf[i] != cdf[i]:
+            return False
+    for i in range(u.size):
+        x, lo, hi = u[i], 0, N
+        while lo < hi:
+            mid = (lo + hi) >> 1
+            if x < cdf[mid]:
+                hi = mid
+            else:
+                lo = mid + 1
+        out[i] = min(lo, N - 1)
+    return True
+
+
+def ancestors(u: np.ndarray, W: np.ndarray) -> np.ndarray | None:
+    """:func:`_ancestors` for float64 ``u : (M,)`` and ``W : (N,)``, N >= 1: the ancestors
+    ``(M,)`` int64, or None where the compiled loop leaves it to numpy (a NaN in the cdf,
+    other dtypes, no weights)."""
+    if not (isinstance(u, np.ndarray) and isinstance(W, np.ndarray)):
+        return None
+    if W.dtype != np.float64 or u.dtype != np.float64 or W.ndim != 1 or W.size == 0:
+        return None
+    out = np.empty(u.size, dtype=np.int64)
+    ok = _ancestors(np.ascontiguousarray(u).reshape(-1), np.ascontiguousarray(W), out)
+    return out.reshape(u.shape) if ok else None
+
+
 _warm: list[bool] = []
 
 
@@ -485,4 +839,14 @@ def warm(model) -> None:
         batch_prob(
             model, np.zeros((1, 3)) + 1.0, np.zeros((1, 3)), np.zeros(1, np.int64), 0.0, np.ones(1)
         )
+        one, zero = np.ones(1), np.zeros(1)
+        X1, P1, o1 = np.zeros((1, 3)) + 1.0, np.zeros((1, 3)), np.zeros(1, np.int64)
+        fuse_batch(model, X1, P1, o1, 0.0, one, zero, zero.copy(), 0.0)
+        tables = history(model, P1, o1)
+        box = np.array([2.0, 0.0, 2.0])
+        mh_sweep(
+            model, X1.copy(), X1, X1, zero.copy(), zero.copy(), zero, 0.5, box, tables, tables, 0.0
+        )
+        ancestors(np.full(1, 0.5), one)
+        hypot_is_the_c_librarys()
         _warm.append(True)

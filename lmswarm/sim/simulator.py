@@ -326,33 +326,34 @@ class Simulation:
         # the rounds of coordinate descent (eq. 14), as each core schedules them: an agent
         # plans once the packets it waits for have arrived, or at its round's deadline; every
         # agent owns its processor (it sends after its own planning time from its own t_plan)
-        turn = sorted(order, key=lambda i: (agents[i].round(), order.index(i)))
+        rounds = {i: agents[i].round() for i in order}
+        turn = sorted(order, key=lambda i: (rounds[i], order.index(i)))
         t_last = t0
+        inbox, counter, t_free = self._inbox, self._counter, self._t_free
         for i in turn:  # on the report tick (k = K) the core schedules the chain of order
             ag = agents[i]
             if k < self.K:
                 arr = [first.get((j, i), np.inf) for j in ag.waits_for()]
-                t_plan = min(t0 + (ag.round() + 1) * tm.deadline_s, max([t0, *arr]))
-                t_plan = max(t_plan, self._t_free[i])
+                t_plan = min(t0 + (rounds[i] + 1) * tm.deadline_s, max([t0, *arr]))
+                t_plan = max(t_plan, t_free[i])
                 self._deliver(i, t_plan)
                 psi, data = ag.decide(actions.get(i))
                 rec.planned(k, i, psi.plan, ag.decision_time)
-                c = {"measured": ag.decision_time, "cpu": ag.decision_cpu}.get(
-                    tm.compute, tm.compute_s
-                )
+                if tm.compute == "measured":
+                    c = ag.decision_time
+                else:
+                    c = ag.decision_cpu if tm.compute == "cpu" else tm.compute_s
                 t_send = t_plan + c
                 t_last = max(t_last, t_send)
             else:
-                t_send = max(t0, self._t_free[i])
+                t_send = max(t0, t_free[i])
                 self._deliver(i, t_send)
                 psi, data = ag.report()
-            self._t_free[i] = t_send
+            t_free[i] = t_send
             others = [j for j in order if j != i]
             self._put(t_send, i, psi, data)
             for d in self.net.send(t_send, i, data, others, positions):
-                heapq.heappush(
-                    self._inbox[d.receiver], (d.t_arrival, next(self._counter), i, k, d.data)
-                )
+                heapq.heappush(inbox[d.receiver], (d.t_arrival, next(counter), i, k, d.data))
                 key = (i, d.receiver)
                 first[key] = min(first.get(key, np.inf), d.t_arrival)
         return t_last
