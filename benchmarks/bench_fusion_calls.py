@@ -12,7 +12,8 @@ them, and the planner's ``in_range`` calls):
 * ``in_range`` with the inline hypot against the C library's call.
 
 Prints one JSON line per pair: microseconds per call (median of ``--reps`` passes over
-every recorded call), the ratio, the calls per replicate, and the 1-minute load::
+every recorded call), the ratio, the calls recorded (the replicate's and its 2-step
+warm-up's) and what the difference saves over them, and the 1-minute load::
 
     python benchmarks/bench_fusion_calls.py --reps 7
 """
