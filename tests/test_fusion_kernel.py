@@ -359,8 +359,9 @@ def test_mh_sweep_is_the_support_the_scores_and_the_moves_bit_for_bit(monkeypatc
 def test_compiled_ancestors_are_numpys_inverse_cdf_bit_for_bit(monkeypatch):
     """``resampling._inverse_cdf`` compiled (``fusion_kernel.ancestors``): the indices of
     np.cumsum / searchsorted(side="right") / the cap at N - 1, for weights with zeros, one
-    particle, uniforms on cdf values exactly (the ties), above the last one and NaN; a NaN
-    weight is left to numpy."""
+    particle, uniforms on cdf values exactly (the ties), above the last one and NaN; and,
+    numpy's bisection step for step, on what no scheme passes: unsorted uniforms, negative,
+    infinite and NaN weights."""
     from lmswarm.estimation import resampling
     from lmswarm.model.fusion_kernel import ancestors
 
@@ -383,5 +384,15 @@ def test_compiled_ancestors_are_numpys_inverse_cdf_bit_for_bit(monkeypatch):
         got = resampling._inverse_cdf(u, W)
         assert got.dtype == want.dtype
         np.testing.assert_array_equal(got, want)
-    W[0] = np.nan
-    assert ancestors(u, W) is None
+    for trial in range(3000):
+        N, M = int(rng.integers(1, 60)), int(rng.integers(0, 80))
+        W = rng.normal(0.0, 1.0, N) if trial % 2 else rng.dirichlet(np.ones(N))
+        W[rng.random(N) < 0.05] = rng.choice([np.nan, np.inf, -np.inf])
+        u = rng.normal(0.5, 0.6, M) if trial % 3 else np.sort(rng.random(M))
+        u[rng.random(M) < 0.05] = np.nan
+        with np.errstate(invalid="ignore"):
+            cdf = np.cumsum(W)
+            cdf[-1] = 1.0
+            want = np.minimum(np.searchsorted(cdf, u, side="right"), N - 1)
+            np.testing.assert_array_equal(ancestors(u, W), want)
+    assert ancestors(u.astype(np.float32), W) is None

@@ -64,6 +64,7 @@ _hypot_nb: Any = None
 _kernel_nb: Any = None
 _batch_stats_nb: Any = None
 _ess_line_nb: Any = None
+_below_nb: Any = None
 
 
 @_jit.njit
@@ -557,8 +558,9 @@ def mh_scores(
 def _bind() -> None:
     """Set the dispatchers the compound kernels call (once per process, before the first
     call of any of them)."""
-    global _hypot_nb, _kernel_nb, _batch_stats_nb, _ess_line_nb  # noqa: PLW0603 (numba reads them)
-    if _kernel_nb is None:
+    global _hypot_nb, _kernel_nb, _batch_stats_nb, _ess_line_nb, _below_nb  # noqa: PLW0603
+    if _kernel_nb is None:  # (numba reads them as globals)
+        _below_nb = cast(Any, _below).dispatcher()
         _hypot_nb = cast(Any, _hypot).dispatcher()
         _batch_stats_nb = cast(Any, _batch_stats).dispatcher()
         _ess_line_nb = cast(Any, ess_line).dispatcher()
@@ -782,13 +784,18 @@ def mh_sweep(
 
 
 @_jit.njit
-def _ancestors(u: np.ndarray, W: np.ndarray, out: np.ndarray) -> bool:
-    """``resampling._inverse_cdf`` in one loop: the cumulative sum of ``W`` left to right
-    (``np.cumsum``'s order) with its last value set to 1, then for each ``u`` the index of
-    the first cdf value above it (``np.searchsorted(..., side="right")``, by bisection: one
-    answer on a sorted cdf, and NaN u's go to the end as numpy's NaN-last order puts them),
-    capped at N - 1, into ``out``. Returns False, writing nothing, where the cdf has a NaN
-    (numpy's order of NaN then decides: the caller runs numpy's own)."""
+def _below(a: float, b: float) -> bool:
+    """numpy's order of float64 for sorting and searching: a < b, NaN after every number."""
+    return a < b or (math.isnan(b) and not math.isnan(a))
+
+
+@_jit.njit
+def _ancestors(u: np.ndarray, W: np.ndarray, out: np.ndarray) -> None:
+    """``resampling._inverse_cdf`` in one loop, into ``out``: the cumulative sum of ``W`` left
+    to right (``np.cumsum``'s order) with its last value set to 1, then numpy's own
+    ``searchsorted(cdf, u, side="right")`` (its bisection step for step: the bounds kept from
+    the last uniform when the uniforms do not fall, its NaN-last order; so the same indices
+    for any input, sorted or not), capped at N - 1."""
     N = W.size
     cdf = np.empty(N)
     s = W[0]
@@ -797,32 +804,38 @@ def _ancestors(u: np.ndarray, W: np.ndarray, out: np.ndarray) -> bool:
         s = s + W[i]
         cdf[i] = s
     cdf[N - 1] = 1.0
-    for i in range(N):
-        if cdf[i] != cdf[i]:
-            return False
+    lo, hi = 0, N
+    last = u[0] if u.size else 0.0
     for i in range(u.size):
-        x, lo, hi = u[i], 0, N
+        x = u[i]
+        if not _below_nb(x, last):
+            hi = N
+        else:
+            lo = 0
+            hi = hi + 1 if hi < N else N
+        last = x
         while lo < hi:
-            mid = (lo + hi) >> 1
-            if x < cdf[mid]:
-                hi = mid
-            else:
+            mid = lo + ((hi - lo) >> 1)
+            if not _below_nb(x, cdf[mid]):
                 lo = mid + 1
+            else:
+                hi = mid
         out[i] = min(lo, N - 1)
-    return True
 
 
 def ancestors(u: np.ndarray, W: np.ndarray) -> np.ndarray | None:
-    """:func:`_ancestors` for float64 ``u : (M,)`` and ``W : (N,)``, N >= 1: the ancestors
-    ``(M,)`` int64, or None where the compiled loop leaves it to numpy (a NaN in the cdf,
-    other dtypes, no weights)."""
-    if not (isinstance(u, np.ndarray) and isinstance(W, np.ndarray)):
+    """:func:`_ancestors` for float64 arrays ``u : (M,)`` and ``W : (N,)``, N >= 1: the
+    ancestors ``(M,)`` int64; None (numpy's own then) for other types or no weights."""
+    if not (type(u) is np.ndarray and type(W) is np.ndarray):
         return None
-    if W.dtype != np.float64 or u.dtype != np.float64 or W.ndim != 1 or W.size == 0:
+    if W.dtype != np.float64 or u.dtype != np.float64 or W.ndim != 1 or u.ndim != 1:
+        return None
+    if W.size == 0:
         return None
     out = np.empty(u.size, dtype=np.int64)
-    ok = _ancestors(np.ascontiguousarray(u).reshape(-1), np.ascontiguousarray(W), out)
-    return out.reshape(u.shape) if ok else None
+    _bind()
+    _ancestors(u if u.flags.c_contiguous else np.ascontiguousarray(u), np.ascontiguousarray(W), out)
+    return out
 
 
 _warm: list[bool] = []
