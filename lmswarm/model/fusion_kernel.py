@@ -24,6 +24,12 @@ log-likelihoods agree within 1e-12 relative (``tests/test_fusion_kernel.py``), n
 bit. A detection whose rss cell alone has mass below floor / 2 scores log floor without its
 bearing (its probability is below the floor whatever the bearing). ``LMSWARM_KERNELS=numpy``
 runs today's numpy path.
+
+Around the kernel, the filter's glue in one call each, the same operations as the numpy
+steps they replace (bit for bit, ``tests/test_fusion_kernel.py``): :func:`fuse_batch`
+(update's first reading of a batch), :func:`mh_sweep` (an MH sweep once its proposals are
+drawn), :func:`ancestors` (``resampling._inverse_cdf``); and :func:`in_range` (the
+planner's pairs in range) with the C library's hypot inline (:func:`_hypot`).
 """
 
 from __future__ import annotations
