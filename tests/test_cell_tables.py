@@ -28,10 +28,10 @@ def test_locate_of_a_belief_mostly_in_range_reads_what_the_dense_form_reads(bits
 @pytest.mark.skipif(not _jit.available(), reason="numba is not installed")
 @pytest.mark.parametrize("bits", [1, 4, 8])
 def test_compiled_locate_and_sample_are_the_numpy_paths_bit_for_bit(bits, monkeypatch):
-    """The compiled locate (eq. 4's m and eq. 6's delta read at their grid rows) and sample
-    (the conditioning outcomes' elementwise steps) give the numpy path's rows and outcomes
-    bit for bit: a belief partly in range, headings at and about +-pi (delta's wrap), the
-    uniforms per pose or shared by every pose."""
+    """The compiled locate (eq. 4's m and eq. 6's delta read at their grid rows), sample
+    (the conditioning outcomes' elementwise steps) and no_detection give the numpy path's
+    rows, outcomes and float32 probabilities bit for bit: a belief partly in range, headings
+    at and about +-pi (delta's wrap), the uniforms per pose or shared by every pose."""
     sc = Scenario().replace(quantizer={"bits": bits})
     tab = SeekerModel(sc.seeker, sc.quantizer, sc.prior).tables()
     rng = np.random.default_rng(bits)
@@ -43,10 +43,73 @@ def test_compiled_locate_and_sample_are_the_numpy_paths_bit_for_bit(bits, monkey
     for mode in ("numpy", "numba"):
         monkeypatch.setattr(_jit, "MODE", mode)
         loc = tab.locate(X, poses)
-        out[mode] = (loc, [tab.sample(loc, anc, U) for U in Us])
-    (loc_n, z_n), (loc_c, z_c) = out["numpy"], out["numba"]
-    assert 0.2 < (loc_n.i < tab._zero).mean() < 0.8
-    for a, b in [(loc_n.i, loc_c.i), (loc_n.j, loc_c.j), *zip(z_n, z_c, strict=True)]:
+        out[mode] = (loc, [tab.sample(loc, anc, U) for U in Us], tab.no_detection(loc))
+    (loc_n, z_n, nd_n), (loc_c, z_c, nd_c) = out["numpy"], out["numba"]
+    assert 0.2 < (loc_n.i < tab._zero).mean() < 0.8 and 0 < nd_n.min() < 0.5
+    pairs = [(loc_n.i, loc_c.i), (loc_n.j, loc_c.j), (nd_n, nd_c), *zip(z_n, z_c, strict=True)]
+    for a, b in pairs:
         assert a.dtype == b.dtype
         np.testing.assert_array_equal(a, b)
     assert (z_n[0] < tab.L * tab.L).mean() > 0.1  # detections drawn, not only misses
+
+
+@pytest.mark.skipif(not _jit.available(), reason="numba is not installed")
+def test_compiled_pairs_in_range_are_in_range_s_bit_for_bit(monkeypatch):
+    """locate's one pass over the pairs (cell_kernels.near_gain) finds the pairs
+    SeekerModel.in_range finds, in its order, with its dx, dy and eq. 4's g / alpha from its
+    distances, bit for bit (pairs at the range's edge included)."""
+    from lmswarm.model import cell_kernels as ck
+
+    sc = Scenario()
+    model = SeekerModel(sc.seeker, sc.quantizer, sc.prior)
+    rng = np.random.default_rng(5)
+    X = np.column_stack([rng.uniform(-700, 700, (300, 2)), rng.uniform(5, 100, 300)])
+    R = float(sc.seeker.range_max)
+    X[:4, :2] = [[R, 0.0], [0.0, -R], [np.nextafter(R, 0), 0.0], [R * 0.6, R * 0.8]]
+    poses = np.column_stack([rng.uniform(-300, 300, (30, 2)), rng.uniform(-np.pi, np.pi, 30)])
+    poses[0] = 0.0
+    monkeypatch.setattr(_jit, "MODE", "numpy")
+    k, dist, dx, dy = model.in_range(X, poses)
+    kc, u, dxc, dyc = ck.near_gain(X, poses, R, (R * R) * (1.0 + 1e-9))
+    assert 0.2 < k.size / (300 * 30) < 0.8 and 2 in k and 0 not in k
+    for a, b in [(kc, k), (dxc, dx), (dyc, dy), (u, (R - dist) / X[k % 300, 2])]:
+        assert a.dtype == b.dtype
+        np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.skipif(not _jit.available(), reason="numba is not installed")
+@pytest.mark.parametrize("bits", [1, 4, 8])
+def test_draws_of_many_groups_at_once_are_sample_s_of_each(bits, monkeypatch):
+    """CellTables.draws (groups of poses, each with its uniforms and every th-th ancestor,
+    drawn in one pass) gives, group by group, the outcomes of the numpy path's sample of that
+    group, bit for bit: uniforms per pose or shared by a group's poses, ancestors thinned,
+    rows drawing fewer outcomes than others (0 past theirs) and rows drawing none."""
+    sc = Scenario().replace(quantizer={"bits": bits})
+    tab = SeekerModel(sc.seeker, sc.quantizer, sc.prior).tables()
+    rng = np.random.default_rng(bits + 10)
+    X = np.column_stack([rng.uniform(-400, 400, (200, 2)), rng.uniform(5, 100, 200)])
+    poses = np.column_stack([rng.uniform(-450, 450, (30, 2)), rng.uniform(-np.pi, np.pi, 30)])
+    loc = tab.locate(X, poses)
+    S, anc = 16, np.sort(rng.integers(0, 200, 16))
+    # (r0, r1, ns, th, ub, us): 4 poses with uniforms each, 6 sharing theirs, 8 thinned by 4
+    # sharing theirs, 2 thinned by 3 with uniforms each; rows 20-29 draw nothing
+    segs = np.array(
+        [
+            [0, 4, 16, 1, 0, 48],
+            [4, 10, 16, 1, 192, 0],
+            [10, 18, 4, 4, 240, 0],
+            [18, 20, 6, 3, 252, 18],
+        ]
+    )
+    u = rng.random(252 + 2 * 18)
+    D = int(((segs[:, 1] - segs[:, 0]) * segs[:, 2]).sum())
+    Z = tab.draws(loc, anc, u, segs, D, S)
+    assert Z.shape == (30, S) and Z.dtype == np.int64
+    monkeypatch.setattr(_jit, "MODE", "numpy")
+    for r0, r1, ns, th, ub, us in segs:
+        a = anc[::th][:ns]
+        U = u[ub : ub + (us if us else 3 * ns) * (r1 - r0 if us else 1)].reshape(-1, ns, 3)
+        expect = tab.sample(loc.take(slice(r0, r1)), a, U)
+        np.testing.assert_array_equal(Z[r0:r1, :ns], expect)
+        assert not Z[r0:r1, ns:].any()
+    assert not Z[20:].any() and (Z[:20] < tab.L * tab.L).any()

@@ -12,36 +12,61 @@ operations in the same order (no ``fastmath``), float32 where numpy computes in 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from lmswarm import _jit
 
 
 @_jit.njit
-def gain_ratio(k, dist, alpha, N, range_max):
-    """g / alpha of eq. 4 (eq. 5's g = range_max - d) for the pairs in range ``k : (K,)``
-    (flat into ``(P, N)``) at distances ``dist``, the particles' alpha ``alpha : (N,)``."""
-    u = np.empty(k.size)
-    for e in range(k.size):
-        u[e] = (range_max - dist[e]) / alpha[k[e] % N]
-    return u
+def near_gain(X, poses, R, R2):
+    """The pairs of ``poses : (P, 3)`` and particles ``X : (N, 3)`` closer than ``R``, as
+    :meth:`SeekerModel.in_range <lmswarm.model.seeker.SeekerModel.in_range>` finds them (the
+    squared distance below ``R2`` first, then the C library's hypot, which numpy calls too),
+    with what :meth:`CellTables.locate` reads of each: the flat index ``k`` into ``(P, N)`` (in
+    index order), g / alpha of eq. 4 (eq. 5's g = R - d), ``dx`` and ``dy``, ``(K,)`` each (views
+    of ``(P N,)`` buffers)."""
+    N = X.shape[0]
+    size = poses.shape[0] * N
+    k = np.empty(size, dtype=np.int64)
+    u, dx, dy = np.empty(size), np.empty(size), np.empty(size)
+    K = 0
+    for p in range(poses.shape[0]):
+        px, py = poses[p, 0], poses[p, 1]
+        for n in range(N):
+            ddx = X[n, 0] - px
+            ddy = X[n, 1] - py
+            if ddx * ddx + ddy * ddy < R2:
+                d = math.hypot(ddx, ddy)
+                if d < R:
+                    k[K] = p * N + n
+                    u[K] = (R - d) / X[n, 2]
+                    dx[K] = ddx
+                    dy[K] = ddy
+                    K += 1
+    return k[:K], u[:K], dx[:K], dy[:K]
 
 
 @_jit.njit
 def locate_rows(k, l1p, atan, phi, P, N, mu, ln10, inv_hm, inv_hd, zero):
-    """The table rows ``i, j : (P, N)`` from the pairs in range ``k`` with log1p(g / alpha)
-    ``l1p`` and the bearings arctan2(dy, dx) ``atan`` (``(K,)`` each), the poses' headings
-    ``phi : (P,)``: m = mu log1p(g / alpha) / ln 10 (eq. 4) and delta (eq. 6, wrapped to
-    (-pi, pi] by one shift) read at the nearest grid row; the pairs out of range read the
-    zero row of m and row 0 of delta."""
+    """The table rows ``i, j : (P, N)`` from the pairs in range ``k`` (in index order) with
+    log1p(g / alpha) ``l1p`` and the bearings arctan2(dy, dx) ``atan`` (``(K,)`` each), the
+    poses' headings ``phi : (P,)``: m = mu log1p(g / alpha) / ln 10 (eq. 4) and delta (eq. 6,
+    wrapped to (-pi, pi] by one shift) read at the nearest grid row; the pairs out of range
+    read the zero row of m and row 0 of delta."""
     i = np.full(P * N, zero, dtype=np.int64)
     j = np.zeros(P * N, dtype=np.int64)
     two_pi = 2 * np.pi
+    p, end = 0, N  # the pose of pair f (k ascends: no division)
     for e in range(k.size):
         f = k[e]
+        while f >= end:
+            p += 1
+            end += N
         m = mu * l1p[e] / ln10
         i[f] = min(np.int64(m * inv_hm + 0.5), zero - 1)
-        d = atan[e] - phi[f // N]
+        d = atan[e] - phi[p]
         if d > np.pi:
             d -= two_pi
         if d <= -np.pi:
@@ -51,52 +76,81 @@ def locate_rows(k, l1p, atan, phi, P, N, mu, ln10, inv_hm, inv_hd, zero):
 
 
 @_jit.njit
-def sample_args(i, j, anc, U, Rd, Bd, m_row, lo_row, d_row, G0_row, G1_row):
-    """The elementwise part of :meth:`CellTables.sample` before its inverse CDFs, at the
-    located rows ``i, j : (P, N)`` of the ancestors ``anc : (S,)`` with uniforms ``U : (Pu,
-    S, 3)`` (``Pu`` 1 or P): whether each draw detects (``U0 < 1 - nd``, nd in float32 as
-    :meth:`CellTables.no_detection` computes it), the argument of ndtri (``min(lo + U1 (1 -
-    lo), 1)``), of G_inverse (``G0 + U2 (G1 - G0)``), and the rows' m and delta, ``(P, S)``
-    each."""
-    P, S = i.shape[0], anc.size
-    det = np.empty((P, S), dtype=np.bool_)
-    x = np.empty((P, S))
-    y = np.empty((P, S))
-    m = np.empty((P, S))
-    delta = np.empty((P, S))
+def no_detection(i, j, Rd, Bd):
+    """:meth:`CellTables.no_detection` at the rows ``i, j : (P, N)``: clip(1 - Rd[i] Bd[j], 0,
+    1), in float32 as numpy computes it (the tables' float32 product, then float32's 1 - p),
+    ``(P, N)``."""
+    out = np.empty(i.shape, dtype=np.float32)
     zero32, one32 = np.float32(0.0), np.float32(1.0)
-    for p in range(P):
-        pu = p if U.shape[0] > 1 else 0
-        for s in range(S):
-            a, b = i[p, anc[s]], j[p, anc[s]]
-            nd = min(max(one32 - Rd[a] * Bd[b], zero32), one32)  # float32, as numpy
-            det[p, s] = U[pu, s, 0] < one32 - nd
-            lo = lo_row[a]
-            x[p, s] = min(lo + U[pu, s, 1] * (1.0 - lo), 1.0)
-            g0 = G0_row[b]
-            y[p, s] = g0 + U[pu, s, 2] * (G1_row[b] - g0)
-            m[p, s] = m_row[a]
-            delta[p, s] = d_row[b]
+    for p in range(i.shape[0]):
+        for n in range(i.shape[1]):
+            out[p, n] = min(max(one32 - Rd[i[p, n]] * Bd[j[p, n]], zero32), one32)
+    return out
+
+
+@_jit.njit
+def draw_args(i, j, anc, u, segs, D, Rd, Bd, m_row, lo_row, d_row, G0_row, G1_row):
+    """The elementwise part of :meth:`CellTables.sample` before its inverse CDFs, for ``D``
+    draws at the located rows ``i, j : (rows, N)``, laid out by ``segs : (G, 6)``: segment g
+    draws ``ns`` outcomes at each of the rows ``r0 <= r < r1``, the s-th from particle
+    ``anc[s * th]`` with the uniforms ``u[uo + 3 s : uo + 3 s + 3]``, ``uo = ub + (r - r0) us``
+    (``us = 0``: the same uniforms at every row of the segment), for segs[g] = ``(r0, r1, ns,
+    th, ub, us)``; the draws in that order. Returns whether each draw detects (``u0 < 1 -
+    nd``, nd in float32 as :meth:`CellTables.no_detection` computes it), the argument of ndtri
+    (``min(lo + u1 (1 - lo), 1)``), of G_inverse (``G0 + u2 (G1 - G0)``), and the rows' m and
+    delta, ``(D,)`` each."""
+    det = np.empty(D, dtype=np.bool_)
+    x, y, m, delta = np.empty(D), np.empty(D), np.empty(D), np.empty(D)
+    zero32, one32 = np.float32(0.0), np.float32(1.0)
+    e = 0
+    for g in range(segs.shape[0]):
+        r0, r1, ns, th, ub, us = (
+            segs[g, 0],
+            segs[g, 1],
+            segs[g, 2],
+            segs[g, 3],
+            segs[g, 4],
+            segs[g, 5],
+        )
+        for r in range(r0, r1):
+            uo = ub + (r - r0) * us
+            for s in range(ns):
+                n = anc[s * th]
+                a, b = i[r, n], j[r, n]
+                nd = min(max(one32 - Rd[a] * Bd[b], zero32), one32)  # float32, as numpy
+                v = uo + 3 * s
+                det[e] = u[v] < one32 - nd
+                lo = lo_row[a]
+                x[e] = min(lo + u[v + 1] * (1.0 - lo), 1.0)
+                g0 = G0_row[b]
+                y[e] = g0 + u[v + 2] * (G1_row[b] - g0)
+                m[e] = m_row[a]
+                delta[e] = d_row[b]
+                e += 1
     return det, x, y, m, delta
 
 
 @_jit.njit
-def sample_cells(det, m, nt, w, delta, sigma, ca, fov, cb, L):
-    """The drawn outcomes ``(P, S)`` from :func:`sample_args`'s ``det, m, delta`` and the
-    inverse CDFs' values ``nt = ndtri(x)``, ``w = G_inverse(y)``: rss = m + sigma nt (eq. 4,
+def draw_cells(det, m, nt, w, delta, segs, rows, S, sigma, ca, fov, cb, L):
+    """The drawn outcomes ``(rows, S)`` from :func:`draw_args`'s ``det, m, delta`` and the
+    inverse CDFs' values ``nt = ndtri(x)``, ``w = G_inverse(y)``, in ``segs``' layout (row r's
+    s-th draw at ``[r, s]``, 0 where a row draws fewer than S): rss = m + sigma nt (eq. 4,
     rss >= 0), its cell clip(rss ca, 0, L - 1) (eq. 20, ``ca = L / rss_max``), the bearing
     cell clip((delta + w + fov) cb, 0, L - 1) (``cb = L / (2 fov)``), ``L*L`` for no
     detection."""
-    P, S = det.shape
-    out = np.empty((P, S), dtype=np.int64)
+    out = np.zeros((rows, S), dtype=np.int64)
     top = L - 1
-    for p in range(P):
-        for s in range(S):
-            if not det[p, s]:
-                out[p, s] = L * L
-                continue
-            rss = m[p, s] + sigma * nt[p, s]
-            a = np.int64(min(max(rss * ca, 0.0), top))
-            b = np.int64(min(max((delta[p, s] + w[p, s] + fov) * cb, 0.0), top))
-            out[p, s] = a * L + b
+    e = 0
+    for g in range(segs.shape[0]):
+        r0, r1, ns = segs[g, 0], segs[g, 1], segs[g, 2]
+        for r in range(r0, r1):
+            for s in range(ns):
+                if not det[e]:
+                    out[r, s] = L * L
+                else:
+                    rss = m[e] + sigma * nt[e]
+                    a = np.int64(min(max(rss * ca, 0.0), top))
+                    b = np.int64(min(max((delta[e] + w[e] + fov) * cb, 0.0), top))
+                    out[r, s] = a * L + b
+                e += 1
     return out

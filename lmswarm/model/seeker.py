@@ -438,19 +438,21 @@ class CellTables:
         poses = np.atleast_2d(poses)
         model = self.model
         if model.silent and poses.shape[0] * len(X) >= _SPARSE_MIN:
-            k, dist, dx, dy = model.in_range(X, poses)
             if _jit.enabled():  # the same values, the elementwise steps in one pass each
                 from lmswarm.model import cell_kernels as ck
 
                 c = model.cfg
-                l1p = np.log1p(ck.gain_ratio(k, dist, X[:, 2], len(X), c.range_max))
+                P, R = np.ascontiguousarray(poses, dtype=float), float(c.range_max)
+                k, u, dx, dy = ck.near_gain(  # in range: m's g / alpha, delta's dx, dy
+                    np.ascontiguousarray(X, dtype=float), P, R, (R * R) * (1.0 + 1e-9)
+                )
                 return Located(
                     *ck.locate_rows(
                         k,
-                        l1p,
+                        np.log1p(u),
                         np.arctan2(dy, dx),
-                        np.ascontiguousarray(poses[:, 2]),
-                        poses.shape[0],
+                        np.ascontiguousarray(P[:, 2]),
+                        P.shape[0],
                         len(X),
                         c.mu,
                         _LN10,
@@ -459,6 +461,7 @@ class CellTables:
                         self._zero,
                     )
                 )
+            k, dist, dx, dy = model.in_range(X, poses)
             pi, ni = np.divmod(k, len(X))
             i = np.full(poses.shape[0] * len(X), self._zero, dtype=np.int64)
             j = np.zeros(i.size, dtype=np.int64)
@@ -499,7 +502,13 @@ class CellTables:
         return r[..., 3 + c0 : 3 + c1], b[..., 3:], nd, Hc
 
     def no_detection(self, loc: Located) -> np.ndarray:
-        """P(no detection | r_n), ``(P, N)``: 1 - P(in range, rss >= 0) P(in view)."""
+        """P(no detection | r_n), ``(P, N)``: 1 - P(in range, rss >= 0) P(in view), in float32;
+        compiled (one pass, the same float32 operations) where ``_jit.enabled()``."""
+        f32 = np.float32
+        if _jit.enabled() and loc.i.ndim == 2 and self._Rd.dtype == self._Bd.dtype == f32:
+            from lmswarm.model import cell_kernels as ck
+
+            return ck.no_detection(loc.i, loc.j, self._Rd, self._Bd)
         sr, sb = self._Rd.take(loc.i), self._Bd.take(loc.j)
         return _clip(1.0 - sr * sb, 0.0, 1.0)
 
@@ -517,16 +526,10 @@ class CellTables:
         """
         model, L = self.model, self.L
         if _jit.enabled() and nd is None:  # the same values, the elementwise steps compiled
-            from lmswarm.model import cell_kernels as ck
-
-            delta_row, G0_row, G1_row = self._delta_row
-            det, x, y, m, delta = ck.sample_args(
-                loc.i, loc.j, anc, U, self._Rd, self._Bd, self._m_row, self._lo_row,
-                delta_row, G0_row, G1_row,
-            )  # fmt: skip
-            nt, w = ndtri(x), model.G_inverse(y)
-            ca, cb = L / model.rss_max, L / (2 * model.fov)
-            return ck.sample_cells(det, m, nt, w, delta, model.cfg.sigma_rss, ca, model.fov, cb, L)
+            P, S = loc.i.shape[0], anc.size
+            segs = np.array([[0, P, S, 1, 0, 3 * S if U.shape[0] > 1 else 0]], dtype=np.int64)
+            u = np.ascontiguousarray(U, dtype=float).reshape(-1)
+            return self.draws(loc, np.asarray(anc, dtype=np.int64), u, segs, P * S, S)
         a_loc = loc.take((slice(None), anc))
         nd_a = self.no_detection(a_loc) if nd is None else nd.take(anc, axis=1)
         det = U[..., 0] < 1.0 - nd_a
@@ -538,6 +541,31 @@ class CellTables:
         w = model.G_inverse(G0 + U[..., 2] * (G1 - G0))  # eq. 7, in view
         b = _clip((delta + w + model.fov) * (L / (2 * model.fov)), 0, L - 1).astype(np.int64)
         return np.where(det, a * L + b, L * L)
+
+    def draws(
+        self, loc: Located, anc: np.ndarray, u: np.ndarray, segs: np.ndarray, D: int, S: int
+    ) -> np.ndarray:
+        """:meth:`sample`'s outcomes for many groups of poses at once, compiled
+        (:func:`~lmswarm.model.cell_kernels.draw_args`: ``segs : (G, 6)`` rows ``(r0, r1, ns,
+        th, ub, us)``, ``D`` draws in all): the located rows ``r0 <= r < r1`` each draw ``ns``
+        outcomes, the s-th from particle ``anc[s * th]`` with the uniforms ``u[ub + (r - r0) us
+        + 3 s :][:3]`` (``u`` flat, float64), as :meth:`sample` draws them (the same values bit
+        for bit: ndtri and G_inverse still scipy's and numpy's, on every draw at once). Returns
+        ``(rows of loc, S)`` ints, row r's s-th outcome at ``[r, s]``, 0 past its ``ns``."""
+        from lmswarm.model import cell_kernels as ck
+
+        model, L = self.model, self.L
+        delta_row, G0_row, G1_row = self._delta_row
+        det, x, y, m, delta = ck.draw_args(
+            loc.i, loc.j, anc, u, segs, D, self._Rd, self._Bd, self._m_row, self._lo_row,
+            delta_row, G0_row, G1_row,
+        )  # fmt: skip
+        nt, w = ndtri(x), model.G_inverse(y)
+        ca, cb = L / model.rss_max, L / (2 * model.fov)
+        rows = loc.i.shape[0]
+        return ck.draw_cells(
+            det, m, nt, w, delta, segs, rows, S, model.cfg.sigma_rss, ca, model.fov, cb, L
+        )
 
     def lik(self, loc: Located, o: np.ndarray, nd: np.ndarray | None = None) -> np.ndarray:
         """p(o_ps | r_n) for outcomes ``o : (P, S)`` at the located poses: ``(P, S, N)``.
