@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from lmswarm import _jit
 from lmswarm.estimation.resampling import RESAMPLERS, ess_of, get_resampler, normalize
 
 
@@ -142,3 +143,42 @@ def test_ess_invariant_to_constant_and_handles_minus_inf():
     np.testing.assert_allclose(ess_of(B), [ref, 300.0, ref], rtol=1e-12)
     np.testing.assert_allclose(normalize(B)[1], 1.0 / 300, rtol=1e-12)
     np.testing.assert_allclose(normalize(B)[2], normalize(lw), rtol=1e-12)
+
+
+@pytest.mark.skipif(not _jit.available(), reason="numba is not installed")
+def test_compiled_systematic_is_numpys_bit_for_bit(monkeypatch):
+    """The compiled systematic scheme (one merge of the points (r + k) / M through the cdf)
+    gives numpy's cumsum-and-searchsorted ancestors and leaves the generator where numpy's
+    does: Dirichlet weights, weights with zeros, one-hot (first, last), equal, tiny, M above
+    and below N, and weights whose running sum passes 1 before the last (numpy's own path
+    then, as for a negative or NaN weight)."""
+    from lmswarm.estimation import resampling
+
+    rng = np.random.default_rng(21)
+    cases = []
+    for N in (1, 2, 3, 17, 200, 1000):
+        W = dirichlet_weights(rng, N)
+        Z = W.copy()
+        Z[rng.random(N) < 0.5] = 0.0
+        cases += [W, Z / Z.sum() if Z.sum() else W, np.full(N, 1.0 / N)]
+        cases += [np.eye(N)[0], np.eye(N)[-1], np.full(N, 1e-300)]
+    over = np.array([0.5, 0.5 + 2**-52, 0.0])  # a running sum above 1 before the last
+    cases += [over, np.array([0.5, np.nan, 0.5]), np.array([0.7, -0.2, 0.5])]
+    assert np.cumsum(over)[-2] > 1.0
+    for W in cases:
+        for M in (None, 1, 16, 2 * W.size + 1):
+            seed = int(rng.integers(2**32))
+            out = {}
+            for mode in ("numpy", "numba"):
+                monkeypatch.setattr(_jit, "MODE", mode)
+                g = np.random.default_rng(seed)
+                out[mode] = (resampling.systematic(W, g, M), g.bit_generator.state)
+            np.testing.assert_array_equal(out["numba"][0], out["numpy"][0])
+            assert out["numba"][0].dtype == out["numpy"][0].dtype
+            assert out["numba"][1] == out["numpy"][1]
+    # the compiled merge itself (not numpy's fallback) on the ordinary weights, at r near 1
+    W = dirichlet_weights(rng, 200)
+    for r in (0.0, 0.5, np.nextafter(1.0, 0.0)):
+        expect = resampling._inverse_cdf((r + np.arange(200)) / 200, W)
+        np.testing.assert_array_equal(resampling._systematic(W, r, 200), expect)
+    assert resampling._systematic(over, 0.5, 10).size == 0  # numpy's path taken for these

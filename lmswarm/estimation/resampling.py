@@ -45,8 +45,43 @@ def _inverse_cdf(u: np.ndarray, W: np.ndarray) -> np.ndarray:
 
 
 def systematic(W: np.ndarray, rng: np.random.Generator, M: int | None = None) -> np.ndarray:
+    """``M`` ancestors (default ``W.size``) at the sorted points ``(r + k) / M``, k < M, of one
+    uniform r: each particle drawn floor(M W_n) or that plus one times. Compiled
+    (:func:`_systematic`, the same ancestors) for float64 weights where ``_jit.enabled()``."""
     M = W.size if M is None else M
-    return _inverse_cdf((rng.random() + np.arange(M)) / M, W)
+    r = rng.random()
+    if W.dtype == np.float64 and W.ndim == 1 and W.size and _jit.enabled():
+        out = _systematic(W, r, M)
+        if out.size == M:
+            return out
+    return _inverse_cdf((r + np.arange(M)) / M, W)
+
+
+@_jit.njit
+def _systematic(W, r, M):
+    """:func:`_inverse_cdf` of the points ``(r + k) / M`` in one pass, ``(M,)``: the cdf summed
+    left to right as ``np.cumsum`` sums it, its last value set to 1, and each point's ancestor
+    the number of cdf values at or below it (``np.searchsorted(side="right")``, capped at N -
+    1), found by one merge as the points ascend: unique, so numpy's bisection's, for a cdf
+    that does not descend (``N >= 1``). For one that does (a negative or NaN weight, or a sum
+    above 1 before the last) returns an empty array, for the caller to take numpy's."""
+    N = W.size
+    cdf = np.empty(N)
+    cdf[0] = W[0]
+    for n in range(1, N):
+        cdf[n] = cdf[n - 1] + W[n]
+    cdf[N - 1] = 1.0
+    for n in range(1, N):
+        if not cdf[n] >= cdf[n - 1]:
+            return np.empty(0, dtype=np.int64)
+    out = np.empty(M, dtype=np.int64)
+    n = 0
+    for k in range(M):
+        u = (r + np.float64(k)) / M
+        while n < N and cdf[n] <= u:
+            n += 1
+        out[k] = min(n, N - 1)
+    return out
 
 
 def stratified(W: np.ndarray, rng: np.random.Generator, M: int | None = None) -> np.ndarray:
