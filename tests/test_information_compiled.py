@@ -193,3 +193,109 @@ def test_rows_of_equal_outcomes_are_computed_once_to_the_float64_formulas(bits, 
             same = bool(np.array_equal(root[s], root[t]))
             assert (wcls[woff[0] + s] == wcls[woff[0] + t]) == same
     assert nw.sum() < nrow.sum()
+
+
+def _draws_one_level_at_a_time(tab, loc_all, F, tree, S, anc, rng, tail):
+    """The conditioning outcomes as the compiled path drew them before one pass drew them
+    all: the fixed poses' uniforms, then one block per level that has children, each level's
+    broadcast to its nodes, sampled by the numpy path (the reference)."""
+    M, n = len(tree), [lv[0] for lv in tree]
+    start = np.cumsum([0, *n])
+    Uf = rng.random((F, S, 3)) if F else None
+    anc0, ancs, Us = anc, [], []
+    for j in range(M - 1):
+        if j + 1 == M - tail:
+            anc = anc[:: information.TAIL_THIN]
+        ancs.append(anc)
+        Us.append(rng.random((len(anc), 3)))
+    Z = np.zeros((int(start[-1]), S), dtype=np.int64)
+    Zf = np.zeros((0, S), dtype=np.int64)
+    h = M - 1 if tail == 0 else max(M - 1 - tail, 0)
+    if F or h:
+        U = ([Uf] if F else []) + [np.broadcast_to(Us[j][None], (n[j], S, 3)) for j in range(h)]
+        z = tab.sample(loc_all.take(slice(0, F + start[h])), anc0, np.concatenate(U))
+        Zf, Z[: start[h]] = z[:F], z[F:]
+    if h < M - 1:
+        a = ancs[h]
+        U = [np.broadcast_to(Us[j][None], (n[j], len(a), 3)) for j in range(h, M - 1)]
+        z = tab.sample(loc_all.take(slice(F + start[h], F + start[M - 1])), a, np.concatenate(U))
+        Z[start[h] : start[M - 1], : len(a)] = z
+    srows = [S if F else 1, *(len(a) for a in ancs)]
+    stride = [information.TAIL_THIN if j + 1 == M - tail else 1 for j in range(M)]
+    return Zf, Z, srows, stride
+
+
+@needs_numba
+@pytest.mark.parametrize(
+    "n_fixed, tail, horizon",
+    [(0, 0, 3), (3, 0, 3), (9, 2, 3), (3, 1, 2), (0, 3, 2), (2, 6, 2), (3, 0, 1), (0, 0, 1)],
+)
+def test_one_pass_draws_are_the_level_by_level_draws(n_fixed, tail, horizon, monkeypatch):
+    """_rb_draws (one generator call for every uniform, every pose's outcomes in one compiled
+    pass) gives the outcomes, the kernel's row counts and strides of the level-by-level draws
+    and leaves the generator in the same state: with and without fixed poses, tails shorter
+    than, as long as and longer than the plan (thinned from every level), horizon 1."""
+    sc, model, (X, W, fixed, _, _, S) = _case(4, 2, n_fixed, 0)
+    A = all_sequences(horizon)
+    keys, states = with_tail(
+        A, rollout(_belief(2, sc=sc, model=model)[2], A, sc.dynamics), tail, sc.dynamics
+    )
+    tab, tr = model.tables(), information._tree(keys)
+    loc_all = tab.locate(X, np.concatenate([fixed, states[..., :3][tr.rows, tr.cols]]))
+    anc = information.systematic(W, np.random.default_rng(1), S)
+    g_new, g_ref = np.random.default_rng(4), np.random.default_rng(4)
+    Z, srows, stride = information._rb_draws(tab, loc_all, n_fixed, tr, S, anc, g_new, tail)
+    monkeypatch.setattr(_jit, "MODE", "numpy")
+    ref = _draws_one_level_at_a_time(tab, loc_all, n_fixed, tr.levels, S, anc, g_ref, tail)
+    np.testing.assert_array_equal(Z[:n_fixed], ref[0])
+    np.testing.assert_array_equal(Z[n_fixed:], ref[1])
+    assert list(srows) == ref[2] and list(stride) == ref[3]
+    assert g_new.bit_generator.state == g_ref.bit_generator.state
+    assert Z.shape == (n_fixed + int(tr.start[-1]), S)
+    if n_fixed or horizon > 1:  # detections in cells other than 0 drawn, and misses
+        assert ((Z > 0) & (Z < tab.L * tab.L)).any() and (Z == tab.L * tab.L).any()
+
+
+def test_the_flat_prefix_tree_is_its_levels():
+    """_tree's flat layout says what its levels say: node offsets, each node's parent and
+    pose holder, each candidate's node, all read-only; the same object for equal keys."""
+    A = all_sequences(3)
+    keys = A[np.random.default_rng(2).random(len(A)) < 0.6]
+    tr = information._tree(keys)
+    assert information._tree(keys.copy()) is tr and information.prefix_tree(keys) is tr.levels
+    assert tr.n == tuple(lv[0] for lv in tr.levels)
+    np.testing.assert_array_equal(tr.start, np.cumsum([0, *tr.n]))
+    for j, (n, first, inv, par) in enumerate(tr.levels):
+        at = slice(tr.start[j], tr.start[j + 1])
+        np.testing.assert_array_equal(tr.par[at], par)
+        np.testing.assert_array_equal(tr.rows[at], first)
+        assert (tr.cols[at] == j).all() and tr.cols[at].size == n
+        np.testing.assert_array_equal(tr.inv[j], inv)
+    assert not any(a.flags.writeable for a in (tr.start, tr.par, tr.inv, tr.rows, tr.cols))
+
+
+def test_the_kernels_band_tables_are_computed_once_per_set_of_tables():
+    """_kernel_tables is keyed by the identity of the read-only tables it reads: equal models
+    (which share their tables) get one computation, a table replaced by a copy gets its own
+    (the same values), a writable one is never cached. The bands are each row's first and last
+    rss node with mass, RB those masses row after row."""
+    sc = _scenario(4)
+    t1 = SeekerModel(sc.seeker, sc.quantizer, sc.prior).tables()
+    t2 = SeekerModel(sc.seeker, sc.quantizer, sc.prior).tables()
+    assert t1 is not t2 and t1.RX is t2.RX
+    k1 = information._kernel_tables(t1)
+    assert information._kernel_tables(t2) is k1
+    lo, hi, RH, RB, boff, wq = k1
+    for i in (0, 100, 5000, t1._zero):
+        nz = np.flatnonzero(t1.RX[i, 3:])
+        assert (lo[i], hi[i]) == ((nz[0], nz[-1]) if nz.size else (1, 0))
+        band = RB[boff[i] + lo[i] : boff[i] + hi[i] + 1]
+        np.testing.assert_array_equal(band, t1.RX[i, 3 + lo[i] : 4 + hi[i]])
+    np.testing.assert_array_equal(RH, t1.RX[:, :3])
+    np.testing.assert_array_equal(wq, np.outer(t1.wb.astype(float), t1.wr.astype(float)))
+    ref = copy.copy(t1)
+    ref.RX = t1.RX.copy()  # writable: computed afresh, each time
+    k3 = information._kernel_tables(ref)
+    assert k3 is not k1 and information._kernel_tables(ref) is not k3
+    for a, b in zip(k1, k3, strict=True):
+        np.testing.assert_array_equal(a, b)

@@ -33,6 +33,7 @@ cell by cell at K bits, at O(1) cost each.
 from __future__ import annotations
 
 from functools import lru_cache
+from typing import NamedTuple
 
 import numpy as np
 from scipy.special import xlogy
@@ -86,6 +87,22 @@ def _normalize_rows(lw: np.ndarray) -> np.ndarray:
     return w.astype(np.float32)
 
 
+class _Tree(NamedTuple):
+    """A candidate set's prefix tree (:func:`prefix_tree`'s ``levels``) and what the compiled
+    path reads of it, flat: ``n`` nodes per level, ``start : (M + 1,)`` the levels' node
+    offsets, ``par`` each node's parent at the level before and ``inv : (M, C)`` each
+    candidate's node at each level, and ``rows, cols`` the pose of each node,
+    ``poses[rows, cols]`` (the nodes level by level). Read-only, cached with the tree."""
+
+    levels: tuple[tuple[int, np.ndarray, np.ndarray, np.ndarray], ...]
+    n: tuple[int, ...]
+    start: np.ndarray
+    par: np.ndarray
+    inv: np.ndarray
+    rows: np.ndarray
+    cols: np.ndarray
+
+
 def prefix_tree(keys: np.ndarray) -> tuple[tuple[int, np.ndarray, np.ndarray, np.ndarray], ...]:
     """The prefix tree of candidates ``keys : (C, M)``, one level per symbol j: the number of
     nodes (distinct prefixes ``keys[:, :j + 1]``, in lexicographic order), ``first`` (a
@@ -93,12 +110,17 @@ def prefix_tree(keys: np.ndarray) -> tuple[tuple[int, np.ndarray, np.ndarray, np
     node's parent at level j - 1; zeros at level 0), as ``np.unique(keys[:, :j + 1], axis=0,
     return_index=True, return_inverse=True)`` gives them. Cached by the keys' values: a run
     plans over a few candidate sets only (the safe subsets of the 3^T sequences)."""
+    return _tree(keys).levels
+
+
+def _tree(keys: np.ndarray) -> _Tree:
+    """:func:`prefix_tree` of ``keys`` with its flat layout (:class:`_Tree`), cached."""
     keys = np.ascontiguousarray(keys, dtype=np.int64)
     return _prefix_tree(keys.shape, keys.tobytes())
 
 
 @lru_cache(maxsize=256)
-def _prefix_tree(shape: tuple[int, int], data: bytes):
+def _prefix_tree(shape: tuple[int, int], data: bytes) -> _Tree:
     keys = np.frombuffer(data, dtype=np.int64).reshape(shape)
     C, M = shape
     base = int(keys.max()) - min(int(keys.min()), 0) + 1 if keys.size else 1
@@ -119,7 +141,18 @@ def _prefix_tree(shape: tuple[int, int], data: bytes):
             a.setflags(write=False)
         levels.append((int(first.size), first, inv, par))
         parent_of = inv
-    return tuple(levels)
+    n = tuple(lv[0] for lv in levels)
+    none = np.zeros(0, dtype=np.int64)
+    flat = (
+        np.cumsum([0, *n], dtype=np.int64),
+        np.concatenate([none, *(p for *_, p in levels)]).astype(np.int64),
+        np.array([i for _, _, i, _ in levels], dtype=np.int64).reshape(M, C),
+        np.concatenate([none, *(f for _, f, _, _ in levels)]).astype(np.int64),
+        np.repeat(np.arange(M, dtype=np.int64), n),
+    )
+    for a in flat:
+        a.setflags(write=False)
+    return _Tree(tuple(levels), n, *flat)
 
 
 def rb_information(
@@ -148,15 +181,14 @@ def rb_information(
     C, M = keys.shape
     anc = systematic(W, rng, S)  # particles the conditioning symbols are drawn from
     fixed = np.asarray(fixed, dtype=float).reshape(-1, 3)
-    tree = prefix_tree(keys)
+    tr = _tree(keys)
     F = fixed.shape[0]
     # every pose of the decision located at once, the fixed ones first, then each level's
     # nodes (one row per distinct prefix): a particle's rows depend on its pose only
-    start = np.cumsum([F] + [n for n, *_ in tree])
-    nodes = [poses[first, j] for j, (_, first, _, _) in enumerate(tree)]
-    loc_all = tab.locate(X, np.concatenate([fixed, *nodes]))  # (F + nodes, N)
+    loc_all = tab.locate(X, np.concatenate([fixed, poses[tr.rows, tr.cols]]))  # (F + nodes, N)
     if _jit.enabled():
-        return _rb_compiled(tab, W, F, tree, loc_all, S, anc, rng, tail)
+        return _rb_compiled(tab, W, F, tr, loc_all, S, anc, rng, tail)
+    tree, start = tr.levels, F + tr.start
     # conditioning log-weights, one row per sample; with nothing fixed the rows are equal
     lw = np.log(np.maximum(W, 1e-300))[None, :]
     if F:
@@ -215,37 +247,110 @@ def warm_kernels(model: SeekerModel) -> None:
 
 
 # -- the compiled path (lmswarm._jit: numba installed and LMSWARM_KERNELS != numpy) ---------
-@lru_cache(maxsize=8)
-def _bands(tab: CellTables) -> tuple[np.ndarray, np.ndarray]:
-    """For each row of ``tab.RX`` the first and last rss node with nonzero mass, ``(Gm + 1,)``
-    each (an empty band, first > last, for the zero row): the masses are 0 elsewhere."""
-    has = tab.RX[:, 3:] > 0
+def _bands(RX: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For each row of ``RX`` (:attr:`CellTables.RX`) the first and last rss node with nonzero
+    mass, ``(Gm + 1,)`` each (an empty band, first > last, for the zero row): the masses are 0
+    elsewhere."""
+    has = RX[:, 3:] > 0
     any_ = has.any(axis=1)
     lo = np.where(any_, has.argmax(axis=1), 1)
     hi = np.where(any_, has.shape[1] - 1 - has[:, ::-1].argmax(axis=1), 0)
     return lo.astype(np.int64), hi.astype(np.int64)
 
 
-@lru_cache(maxsize=8)
-def _band_table(tab: CellTables) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``tab.RX`` as the kernel reads it: ``RH : (Gm + 1, 3)``, each row's S~, H~ and detection
-    factor, and the rss masses of each row's band (:func:`_bands`) only, one after the other
-    in ``RB`` (row i's mass at node q at ``RB[boff[i] + q]``). The same float32 values; 0.4 of
-    the table's bytes at K = 4 (0.3 at K = 8), so more of what a decision reads stays in the
-    core's cache (the rows are read at scattered m)."""
-    lo, hi = _bands(tab)
-    q = np.arange(tab.RX.shape[1] - 3)
+def _band_table(RX: np.ndarray, lo: np.ndarray, hi: np.ndarray):
+    """``RX`` as the kernel reads it: ``RH : (Gm + 1, 3)``, each row's S~, H~ and detection
+    factor, and the rss masses of each row's band (``lo, hi``: :func:`_bands`) only, one after
+    the other in ``RB`` (row i's mass at node q at ``RB[boff[i] + q]``). The same float32
+    values; 0.4 of the table's bytes at K = 4 (0.3 at K = 8), so more of what a decision reads
+    stays in the core's cache (the rows are read at scattered m)."""
+    q = np.arange(RX.shape[1] - 3)
     inband = (q >= lo[:, None]) & (q <= hi[:, None])
-    RB = np.ascontiguousarray(tab.RX[:, 3:][inband])  # row by row, each band in node order
+    RB = np.ascontiguousarray(RX[:, 3:][inband])  # row by row, each band in node order
     first = np.concatenate([[0], np.cumsum(inband.sum(axis=1))[:-1]])
-    return np.ascontiguousarray(tab.RX[:, :3]), RB, (first - lo).astype(np.int64)
+    return np.ascontiguousarray(RX[:, :3]), RB, (first - lo).astype(np.int64)
+
+
+_KERNEL_TABLES: dict[int, tuple] = {}
+
+
+def _kernel_tables(tab: CellTables) -> tuple[np.ndarray, ...]:
+    """What the kernels read of ``tab``'s tables besides the tables: the bands ``lo, hi``
+    (:func:`_bands`), ``RH, RB, boff`` (:func:`_band_table`) and the rule's weight of each
+    outcome cell ``wq : (Qb, Qr)`` (wb_r wr_q in float64).
+
+    Cached by the identity of the arrays they are computed from (``RX``, ``wr``, ``wb``), and
+    only while those are read-only: equal models share one set of tables (``seeker._tables``),
+    so this runs once per process and set of parameters, not once per model (1.6 ms at K = 4,
+    3.7 ms at K = 8, for each agent of each replicate), and a lookup is a dict probe and three
+    identity tests. A table replaced or made writable is computed afresh."""
+    RX, wr, wb = tab.RX, tab.wr, tab.wb
+    hit = _KERNEL_TABLES.get(id(RX))
+    if hit is not None and hit[0] is RX and hit[1] is wr and hit[2] is wb:
+        return hit[3]
+    lo, hi = _bands(RX)
+    out = (lo, hi, *_band_table(RX, lo, hi), np.outer(wb.astype(float), wr.astype(float)))
+    if not (RX.flags.writeable or wr.flags.writeable or wb.flags.writeable):
+        for a in out:
+            a.setflags(write=False)
+        while len(_KERNEL_TABLES) >= 8:  # the entries hold their tables: ids stay unique
+            del _KERNEL_TABLES[next(iter(_KERNEL_TABLES))]
+        _KERNEL_TABLES[id(RX)] = (RX, wr, wb, out)
+    return out
+
+
+@lru_cache(maxsize=64)
+def _draw_plan(F: int, S: int, tail: int, n: tuple[int, ...]):
+    """Where the conditioning outcomes of a decision are drawn, as :meth:`CellTables.draws`
+    reads it (``segs : (G, 6)``, the number of uniforms, of draws), with the kernel's weight
+    rows per level ``srows`` and their stride ``stride`` (``(M,)`` each), for ``F`` fixed poses,
+    ``S`` samples, the tail ``tail`` and ``n`` nodes per level.
+
+    The numpy path's order: the fixed poses' uniforms ``(F, S, 3)`` first (S draws at each,
+    from the ancestors), then level j's ``(S_j, 3)`` for each level that has children, the same
+    at each of its nodes, from every ``th``-th ancestor (``th = TAIL_THIN`` from the tail on:
+    ``anc[::TAIL_THIN]``)."""
+    M = len(n)
+    start = np.cumsum([0, *n])
+    segs = [(0, F, S, 1, 0, 3 * S)] if F else []
+    ub, th, ns = 3 * F * S, 1, []
+    for j in range(M - 1):
+        if j + 1 == M - tail:
+            th = TAIL_THIN
+        ns.append(len(range(0, S, th)))  # len(anc[::th])
+        segs.append((F + int(start[j]), F + int(start[j + 1]), ns[-1], th, ub, 0))
+        ub += 3 * ns[-1]
+    D = sum((r1 - r0) * k for r0, r1, k, *_ in segs)
+    out = (
+        np.array(segs, dtype=np.int64).reshape(-1, 6),
+        np.array([S if F else 1, *ns], dtype=np.int64),
+        np.array([TAIL_THIN if j + 1 == M - tail else 1 for j in range(M)], dtype=np.int64),
+    )
+    for a in out:
+        a.setflags(write=False)
+    return ub, D, *out
+
+
+def _rb_draws(tab: CellTables, loc_all: Located, F: int, tr: _Tree, S, anc, rng, tail):
+    """The conditioning outcomes of every located pose, ``(F + nodes, S)`` (the fixed poses'
+    first, then each node's; a level without children and the samples a tail's level does not
+    draw are 0), and the kernel's ``srows``, ``stride`` (:func:`_draw_plan`).
+
+    Drawn by :meth:`CellTables.draws` in one pass from the same uniforms in the same order as
+    the numpy path (one ``rng.random`` call for them all: a generator's doubles come one after
+    the other whatever the calls' shapes, so the same values and the generator left in the same
+    state); elementwise, so the outcomes of a pose do not depend on the poses drawn beside it,
+    and the no-detection probabilities are taken at the ancestors only."""
+    n_u, D, segs, srows, stride = _draw_plan(F, S, tail, tr.n)
+    u = rng.random(n_u) if n_u else np.zeros(0)
+    return tab.draws(loc_all, anc, u, segs, D, S), srows, stride
 
 
 def _rb_compiled(
     tab: CellTables,
     W: np.ndarray,
     F: int,
-    tree,
+    tr: _Tree,
     loc_all: Located,
     S: int,
     anc: np.ndarray,
@@ -253,59 +358,23 @@ def _rb_compiled(
     tail: int,
 ) -> np.ndarray:
     """:func:`rb_information` by the compiled kernels :func:`_rb_marginals` and
-    :func:`_rb_total`, from the located poses
-    (the fixed ones first, then each level's nodes) and the conditioning ancestors ``anc``.
+    :func:`_rb_total`, from the located poses (the fixed ones first, then each level's nodes)
+    and the conditioning ancestors ``anc``.
 
-    The conditioning outcomes are drawn here, by :meth:`CellTables.sample` from the same
-    uniforms in the same order as the numpy path (so the same outcomes and the generator left
-    in the same state); the kernel evaluates eqs. 12-15 in float64 (``docs/performance.md``)."""
-    M = len(tree)
-    n = [lv[0] for lv in tree]
-    start = np.cumsum([0, *n])  # node offsets, level by level
-    # the samples' ancestors and uniforms, drawn as the numpy path draws them: the fixed
-    # poses' (F, S, 3), then one (S_j, 3) per level that has children (thinned at the tail)
-    Uf = rng.random((F, S, 3)) if F else None
-    anc0, ancs, Us = anc, [], []
-    for j in range(M - 1):
-        if j + 1 == M - tail:
-            anc = anc[::TAIL_THIN]
-        ancs.append(anc)
-        Us.append(rng.random((len(anc), 3)))
-    Z = np.zeros((int(start[-1]), S), dtype=np.int64)  # each node's outcomes (none at the last)
-    # one draw per group of poses sharing the ancestors: the fixed poses and the levels
-    # before the tail (the located rows 0 .. F + start[h]), then the tail's levels (rows
-    # F + start[h] .. F + start[M - 1]); elementwise, so the outcomes of a pose do not depend
-    # on the poses drawn beside it, and the no-detection probabilities are taken at the
-    # ancestors only (sample's own, the values no_detection gives there)
-    h = M - 1 if tail == 0 else max(M - 1 - tail, 0)  # the levels 0 .. h - 1 before the tail
-    if F or h:
-        U: list[np.ndarray] = [Uf] if Uf is not None else []
-        U += [np.broadcast_to(Us[j][None], (n[j], S, 3)) for j in range(h)]
-        z = tab.sample(loc_all.take(slice(0, F + start[h])), anc0, np.concatenate(U))
-        Zf = z[:F]
-        Z[: start[h]] = z[F:]
-    else:
-        Zf = np.zeros((0, S), dtype=np.int64)
-    if h < M - 1:
-        a = ancs[h]
-        U = [np.broadcast_to(Us[j][None], (n[j], len(a), 3)) for j in range(h, M - 1)]
-        z = tab.sample(loc_all.take(slice(F + start[h], F + start[M - 1])), a, np.concatenate(U))
-        Z[start[h] : start[M - 1], : len(a)] = z
-    par = np.concatenate([np.asarray(p, dtype=np.int64) for *_, p in tree])
-    inv = np.stack([np.asarray(i, dtype=np.int64) for _, _, i, _ in tree])
-    srows = np.array([S if F else 1, *(len(a) for a in ancs)], dtype=np.int64)
-    stride = np.array([TAIL_THIN if j + 1 == M - tail else 1 for j in range(M)], dtype=np.int64)
-    lo, hi = _bands(tab)
-    RH, RB, boff = _band_table(tab)
-    i, jj = loc_all.i, loc_all.j
+    The conditioning outcomes are drawn here (:func:`_rb_draws`) from the same uniforms in the
+    same order as the numpy path (so the same outcomes and the generator left in the same
+    state); the kernel evaluates eqs. 12-15 in float64 (``docs/performance.md``)."""
+    Zall, srows, stride = _rb_draws(tab, loc_all, F, tr, S, anc, rng, tail)
+    lo, hi, RH, RB, boff, wq = _kernel_tables(tab)
+    i, jj = loc_all.i, loc_all.j  # (C-ordered: the rows' slices are too)
     buf, off, qa, qw, nw, side, roff, wcls, woff, nrow = _rb_marginals(
         np.ascontiguousarray(W, dtype=float),
-        np.ascontiguousarray(i[:F]),
-        np.ascontiguousarray(jj[:F]),
-        np.ascontiguousarray(Zf),
-        np.ascontiguousarray(i[F:]),
-        np.ascontiguousarray(jj[F:]),
-        Z,
+        i[:F],
+        jj[:F],
+        Zall[:F],
+        i[F:],
+        jj[F:],
+        Zall[F:],
         RH,
         RB,
         boff,
@@ -317,38 +386,19 @@ def _rb_compiled(
         hi,
         tab.L,
         tab._zero,
-        start.astype(np.int64),
-        par,
+        tr.start,
+        tr.par,
         srows,
         stride,
     )
     logbuf = np.maximum(buf, _TINY32)  # the floor _information puts under p before its log
     np.log(logbuf, out=logbuf)
     return _rb_total(
-        buf,
-        logbuf,
-        off,
-        qa,
-        qw,
-        nw,
-        side,
-        roff,
-        wcls,
-        woff,
-        nrow,
-        _wq(tab),
-        start.astype(np.int64),
-        inv,
+        buf, logbuf, off, qa, qw, nw, side, roff, wcls, woff, nrow, wq, tr.start, tr.inv
     )
 
 
 _TINY32 = float(np.float32(1e-30))
-
-
-@lru_cache(maxsize=8)
-def _wq(tab: CellTables) -> np.ndarray:
-    """The rule's weight of each outcome cell, wb_r wr_q in float64, ``(Qb, Qr)``."""
-    return np.outer(tab.wb.astype(float), tab.wr.astype(float))
 
 
 @_jit.njit
