@@ -113,3 +113,39 @@ def test_draws_of_many_groups_at_once_are_sample_s_of_each(bits, monkeypatch):
         np.testing.assert_array_equal(Z[r0:r1, :ns], expect)
         assert not Z[r0:r1, ns:].any()
     assert not Z[20:].any() and (Z[:20] < tab.L * tab.L).any()
+
+
+@pytest.mark.skipif(not _jit.available(), reason="numba is not installed")
+@pytest.mark.parametrize("fov_deg, t_df", [(60.0, 3.0), (180.0, 1.5)])
+def test_compiled_G_inverse_is_np_interp_bit_for_bit(fov_deg, t_df, monkeypatch):
+    """SeekerModel.G_inverse compiled (cell_kernels.inverse_interp: a bisection within the
+    bucket of y) is np.interp(y, Gx, Gx_grid) bit for bit: on 10^6 uniform values over and
+    beyond G's range, at every table point, its neighbours either side and the midpoints,
+    at the ends, +-0, +-inf and NaN, and on the draws' own arguments (G0 + u (G1 - G0))."""
+    sc = Scenario().replace(seeker={"fov_deg": fov_deg, "t_df": t_df})
+    model = SeekerModel(sc.seeker, sc.quantizer, sc.prior)
+    xp = model._Gx
+    assert model._G_index is not None  # the table does not descend
+    rng = np.random.default_rng(17)
+    tab = model.tables()
+    at = rng.integers(0, tab._delta_row[0].size, 50_000)  # rows of delta, G(-+fov - delta)
+    G0, G1 = tab._delta_row[1][at], tab._delta_row[2][at]
+    specials = [np.nan, np.inf, -np.inf, -0.0, 0.0, 1.0, 2.0, -1.0, xp[0], xp[-1], 0.5]
+    ys = [
+        rng.uniform(-1.3, 2.3, 1_000_000),
+        xp,
+        np.nextafter(xp, np.inf),
+        np.nextafter(xp, -np.inf),
+        (xp[1:] + xp[:-1]) / 2,
+        np.array(specials),
+        G0 + rng.random(G0.size) * (G1 - G0),
+    ]
+    monkeypatch.setattr(_jit, "MODE", "numba")
+    for y in ys:
+        got, expect = model.G_inverse(y), np.interp(y, xp, model._Gx_grid)
+        assert got.dtype == expect.dtype and got.shape == expect.shape
+        np.testing.assert_array_equal(got, expect)  # NaN where NaN
+        same = np.isnan(expect) | (got.view(np.int64) == expect.view(np.int64))
+        assert same.all()  # the sign of a zero too
+    y2 = ys[-1][:600].reshape(20, 30)  # any shape
+    np.testing.assert_array_equal(model.G_inverse(y2), np.interp(y2, xp, model._Gx_grid))

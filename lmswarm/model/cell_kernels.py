@@ -154,3 +154,54 @@ def draw_cells(det, m, nt, w, delta, segs, rows, S, sigma, ca, fov, cb, L):
                     out[r, s] = a * L + b
                 e += 1
     return out
+
+
+@_jit.njit
+def inverse_interp(y, xp, fp, start, y0, inv_w):
+    """``np.interp(y, xp, fp)`` for ``y : (n,)`` and a non-decreasing ``xp``, bit for bit: each
+    value's interval j, the last with xp[j] <= y (numpy's search finds that one, whatever its
+    guess), found by bisection between the points ``start`` gives the bucket of y (``start[b]``
+    the last point at or below the bucket's left edge ``y0 + b / inv_w``; the bounds checked,
+    so the bucket's rounding cannot change j), then numpy's arithmetic: fp[0] below xp[0],
+    fp[-1] at and above xp[-1], fp[j] where y is xp[j], else slope (y - xp[j]) + fp[j] with
+    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j]) (and numpy's retries where that is NaN);
+    NaN for NaN. ``(n,)``."""
+    n, B = xp.size, start.size
+    out = np.empty(y.size)
+    for e in range(y.size):
+        v = y[e]
+        if math.isnan(v):
+            out[e] = v
+            continue
+        if v < xp[0]:
+            out[e] = fp[0]
+            continue
+        if v >= xp[n - 1]:
+            out[e] = fp[n - 1]
+            continue
+        t = (v - y0) * inv_w
+        b = min(np.int64(t), B - 1) if t > 0.0 else 0
+        lo = start[b]
+        hi = start[b + 1] + 1 if b + 1 < B else n - 1
+        while lo > 0 and xp[lo] > v:
+            lo -= 1
+        while xp[hi] <= v:  # (xp[n - 1] > v)
+            hi += 1
+        while hi - lo > 1:  # xp[lo] <= v < xp[hi]
+            mid = (lo + hi) >> 1
+            if xp[mid] <= v:
+                lo = mid
+            else:
+                hi = mid
+        j = lo
+        if xp[j] == v:
+            out[e] = fp[j]
+            continue
+        slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+        r = slope * (v - xp[j]) + fp[j]
+        if math.isnan(r):  # numpy's: from the other end, then the flat value
+            r = slope * (v - xp[j + 1]) + fp[j + 1]
+            if math.isnan(r) and fp[j] == fp[j + 1]:
+                r = fp[j]
+        out[e] = r
+    return out

@@ -91,6 +91,36 @@ def _wrapped_cdf_table(xi: float, df: float, scale: float, sd: float, n: int = 8
     return grid, G
 
 
+#: buckets of :meth:`SeekerModel.G_inverse`'s compiled search (equal widths of G's range)
+_G_BUCKETS = 8192
+
+
+@lru_cache(maxsize=8)
+def _extended_G(xi: float, df: float, scale: float, sd: float):
+    """G's table extended by periodicity to [-3 pi, 3 pi] for branch-free interpolation: the
+    values ``Gx``, their steps ``dGx``, the grid ``Gx_grid`` where they are, its points per
+    radian ``inv_h``, and the index of G's inverse (``(start, y0, inv_w)``: the last table
+    point at or below the left edge of each of :data:`_G_BUCKETS` equal buckets of G's range
+    from ``y0``, ``inv_w`` buckets per unit; None if ``Gx`` descended anywhere). Shared by the
+    models with these noise parameters (read-only)."""
+    grid, G = _wrapped_cdf_table(xi, df, scale, sd)
+    n = grid.size - 1
+    Gx = np.concatenate([G[:-1] - 1.0, G[:-1], G + 1.0])
+    dGx = np.diff(Gx)
+    Gx_grid = np.linspace(-3 * np.pi, 3 * np.pi, Gx.size)  # where Gx is
+    assert Gx.size == 3 * n + 1
+    index = None
+    if (dGx >= 0).all():
+        y0, inv_w = float(Gx[0]), _G_BUCKETS / float(Gx[-1] - Gx[0])
+        edges = y0 + np.arange(_G_BUCKETS) / inv_w
+        start = np.maximum(np.searchsorted(Gx, edges, side="right") - 1, 0).astype(np.int64)
+        start.setflags(write=False)
+        index = (start, y0, inv_w)
+    for a in (Gx, dGx, Gx_grid):
+        a.setflags(write=False)
+    return Gx, dGx, Gx_grid, n / (2 * np.pi), index
+
+
 class SeekerModel:
     """Seeker sampling and quantized likelihoods, vectorized over particles and poses."""
 
@@ -100,14 +130,9 @@ class SeekerModel:
         self.L, self.NO_DET, self.n_outcomes = q.L, q.NO_DET, q.n_outcomes
         self.fov, self.rss_max = q.fov, q.rss_max
         self.rss_edges, self.bear_edges = q.rss_edges, q.bear_edges
-        grid, G = _wrapped_cdf_table(seeker.xi, seeker.t_df, seeker.t_scale, seeker.gauss_sd)
-        # the table extended by periodicity to [-3 pi, 3 pi] for branch-free interpolation
-        n = grid.size - 1
-        self._Gx = np.concatenate([G[:-1] - 1.0, G[:-1], G + 1.0])
-        self._dGx = np.diff(self._Gx)
-        self._Gx_grid = np.linspace(-3 * np.pi, 3 * np.pi, self._Gx.size)  # where _Gx is
-        self._inv_h = n / (2 * np.pi)
-        assert self._Gx.size == 3 * n + 1
+        self._Gx, self._dGx, self._Gx_grid, self._inv_h, self._G_index = _extended_G(
+            seeker.xi, seeker.t_df, seeker.t_scale, seeker.gauss_sd
+        )
         self.silent = seeker.beyond_range == "silent"  # no detection beyond range_max
         # the cell of each outcome, (L*L + 1,) each: rss [lo, hi), relative bearing [blo, bhi)
         o = np.arange(self.n_outcomes)
@@ -152,7 +177,16 @@ class SeekerModel:
 
     def G_inverse(self, y: np.ndarray) -> np.ndarray:
         """The inverse of :meth:`G` on [-3 pi, 3 pi] (linear interpolation in the same table):
-        the noise value w with G(w) = y, for drawing w by inverse CDF."""
+        the noise value w with G(w) = y, for drawing w by inverse CDF. ``np.interp(y, Gx,
+        Gx_grid)``; compiled for float64 arrays where ``_jit.enabled()``
+        (:func:`~lmswarm.model.cell_kernels.inverse_interp`: np.interp's values bit for bit,
+        its bisection of the whole table replaced by one of a bucket's points)."""
+        fast = isinstance(y, np.ndarray) and y.ndim and y.dtype == np.float64
+        if fast and self._G_index is not None and _jit.enabled():
+            from lmswarm.model import cell_kernels as ck
+
+            w = ck.inverse_interp(y.ravel(), self._Gx, self._Gx_grid, *self._G_index)
+            return w.reshape(y.shape)
         return np.interp(y, self._Gx, self._Gx_grid)
 
     def sample_noise(self, rng: np.random.Generator, size=None) -> np.ndarray:
