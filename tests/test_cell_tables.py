@@ -149,3 +149,35 @@ def test_compiled_G_inverse_is_np_interp_bit_for_bit(fov_deg, t_df, monkeypatch)
         assert same.all()  # the sign of a zero too
     y2 = ys[-1][:600].reshape(20, 30)  # any shape
     np.testing.assert_array_equal(model.G_inverse(y2), np.interp(y2, xp, model._Gx_grid))
+
+
+@pytest.mark.parametrize("bits", [4, 8])
+def test_equal_models_share_their_derived_arrays_read_only(bits):
+    """Equal models share G's extended table, the outcomes' cells and the tables' rows for
+    sample (one read-only copy each, made once); a model of other parameters has its own. The
+    shared arrays are what each model's own construction makes, value for value."""
+    sc = Scenario().replace(quantizer={"bits": bits})
+    m1, m2 = (SeekerModel(sc.seeker, sc.quantizer, sc.prior) for _ in range(2))
+    t1, t2 = m1.tables(), m2.tables()
+    shared = [
+        (m1._Gx, m2._Gx),
+        (m1._Gx_grid, m2._Gx_grid),
+        *zip(m1._cells, m2._cells, strict=True),
+        (t1._m_row, t2._m_row),
+        (t1._lo_row, t2._lo_row),
+        (t1._Rd, t2._Rd),
+        *zip(t1._delta_row, t2._delta_row, strict=True),
+    ]
+    for a, b in shared:
+        assert a is b and not a.flags.writeable
+    for a, b in zip(m1._cells, m2._outcome_cells(), strict=True):
+        np.testing.assert_array_equal(a, b)
+    made = t2._sample_rows()
+    for a, b in zip((t1._Rd, t1._Bd, t1._m_row, t1._lo_row), made[:4], strict=True):
+        assert a.dtype == b.dtype
+        np.testing.assert_array_equal(a, b)
+    for a, b in zip(t1._delta_row, made[4], strict=True):
+        np.testing.assert_array_equal(a, b)
+    other = sc.replace(seeker={"fov_deg": 45.0})
+    m3 = SeekerModel(other.seeker, other.quantizer, other.prior)
+    assert m3._cells[2] is not m1._cells[2] and m3.tables()._delta_row[1] is not t1._delta_row[1]

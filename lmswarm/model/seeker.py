@@ -91,6 +91,29 @@ def _wrapped_cdf_table(xi: float, df: float, scale: float, sd: float, n: int = 8
     return grid, G
 
 
+_CELLS: dict[tuple, tuple] = {}  # SeekerModel._cells by the edges
+_SAMPLE_ROWS: dict[tuple, tuple] = {}  # CellTables' rows for sample by its tables' key
+
+
+def _shared(cache: dict, key: tuple, make) -> tuple:
+    """``make()``'s arrays, made read-only and kept under ``key`` (its values: equal models'
+    arrays are equal, so they share one copy; a model's construction then costs a key's hash
+    where it cost every outcome's or row's arrays). At most 8 keys."""
+    out = cache.get(key)
+    if out is None:
+        out = make()
+        for a in out:
+            if isinstance(a, np.ndarray):
+                a.setflags(write=False)
+            else:
+                for b in a:
+                    b.setflags(write=False)
+        while len(cache) >= 8:
+            del cache[next(iter(cache))]
+        cache[key] = out
+    return out
+
+
 #: buckets of :meth:`SeekerModel.G_inverse`'s compiled search (equal widths of G's range)
 _G_BUCKETS = 8192
 
@@ -135,18 +158,23 @@ class SeekerModel:
         )
         self.silent = seeker.beyond_range == "silent"  # no detection beyond range_max
         # the cell of each outcome, (L*L + 1,) each: rss [lo, hi), relative bearing [blo, bhi)
+        # (shared by the models with these edges: 65,537 outcomes at K = 8)
+        key = (self.L, self.NO_DET, tuple(self.rss_edges), tuple(self.bear_edges), self.fov)
+        self._cells = _shared(_CELLS, key, self._outcome_cells)
+        # the planner's tables are built with the model (shared by equal models), so the
+        # first planning decision costs what the others do (a swarm agent plans on a deadline)
+        self._tables: dict[str, CellTables] = {"bounded": CellTables(self, "bounded")}
+
+    def _outcome_cells(self) -> tuple[np.ndarray, ...]:
         o = np.arange(self.n_outcomes)
         det = o != self.NO_DET
         a, b = np.where(det, o // self.L, 0), np.where(det, o % self.L, 0)
-        self._cells = (
+        return (
             np.where(det, self.rss_edges[a], 0.0),
             np.where(det, self.rss_edges[a + 1], np.inf),
             np.where(det, self.bear_edges[b], -self.fov),
             np.where(det, self.bear_edges[b + 1], self.fov),
         )
-        # the planner's tables are built with the model (shared by equal models), so the
-        # first planning decision costs what the others do (a swarm agent plans on a deadline)
-        self._tables: dict[str, CellTables] = {"bounded": CellTables(self, "bounded")}
 
     def tables(self, rule: str = "bounded") -> CellTables:
         """The planner's :class:`CellTables` under cell rule ``rule`` (one of :data:`RULES`)."""
@@ -450,17 +478,24 @@ class CellTables:
         hm, nd, out = _tables(key, rule)
         self.R, self.B, self.RX, self.BX, self.wr, self.wb, self._span = out
         self._Rf, self._Bf = self.R.ravel(), self.B.ravel()  # read at i * L + a
-        self._Rd, self._Bd = self.RX[:, 2].copy(), self.BX[:, 2].copy()
         self._inv_hm, self._inv_hd = 1.0 / hm, nd / (2 * np.pi)
         self.Qr, self.Qb = self.wr.size, self.wb.size
         self._zero = self.R.shape[0] - 1  # the row of zeros
-        # what :meth:`sample` reads of each row: m (the zero row reads the last one's),
-        # P(rss < 0 | m), and delta with the view's edges' noise CDF G(-+phi_fov - delta)
-        self._m_row = np.minimum(np.arange(self._zero + 1), self._zero - 1) / self._inv_hm
-        self._lo_row = ndtr(-self._m_row / c.sigma_rss)
+        self._Rd, self._Bd, self._m_row, self._lo_row, self._delta_row = _shared(
+            _SAMPLE_ROWS, (key, rule), self._sample_rows
+        )
+
+    def _sample_rows(self) -> tuple:
+        """The detection factors ``_Rd``, ``_Bd`` (float32, as :meth:`no_detection` reads
+        them) and what :meth:`sample` reads of each row: m (the zero row reads the last
+        one's), P(rss < 0 | m), and delta with the view's edges' noise CDF G(-+phi_fov -
+        delta)."""
+        model = self.model
+        m_row = np.minimum(np.arange(self._zero + 1), self._zero - 1) / self._inv_hm
+        lo_row = ndtr(-m_row / model.cfg.sigma_rss)
         delta = np.arange(self.BX.shape[0]) / self._inv_hd - np.pi
         G0, G1 = model.G(np.stack([-model.fov - delta, model.fov - delta]))
-        self._delta_row = (delta, G0, G1)
+        return self.RX[:, 2].copy(), self.BX[:, 2].copy(), m_row, lo_row, (delta, G0, G1)
 
     def locate(self, X: np.ndarray, poses: np.ndarray) -> Located:
         """Table rows of particles ``X : (N, 3)`` seen from ``poses : (P, 3)``.
