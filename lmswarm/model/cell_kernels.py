@@ -89,43 +89,43 @@ def no_detection(i, j, Rd, Bd):
 
 
 @_jit.njit
-def draw_args(i, j, anc, u, segs, D, Rd, Bd, m_row, lo_row, d_row, G0_row, G1_row):
+def draw_args(i, j, anc, u, segs, D, rows_m, rows_d):
     """The elementwise part of :meth:`CellTables.sample` before its inverse CDFs, for ``D``
     draws at the located rows ``i, j : (rows, N)``, laid out by ``segs : (G, 6)``: segment g
     draws ``ns`` outcomes at each of the rows ``r0 <= r < r1``, the s-th from particle
     ``anc[s * th]`` with the uniforms ``u[uo + 3 s : uo + 3 s + 3]``, ``uo = ub + (r - r0) us``
     (``us = 0``: the same uniforms at every row of the segment), for segs[g] = ``(r0, r1, ns,
-    th, ub, us)``; the draws in that order. Returns whether each draw detects (``u0 < 1 -
-    nd``, nd in float32 as :meth:`CellTables.no_detection` computes it), the argument of ndtri
-    (``min(lo + u1 (1 - lo), 1)``), of G_inverse (``G0 + u2 (G1 - G0)``), and the rows' m and
-    delta, ``(D,)`` each."""
+    th, ub, us)``; the draws in that order. ``rows_m : (Gm + 1, 3)`` holds each m row's m,
+    P(rss < 0 | m) and detection factor, ``rows_d : (Gd, 4)`` each delta row's delta, G(-fov -
+    delta), G(fov - delta) and detection factor (one cache line a row; the factors float32
+    values widened, exactly). Returns whether each draw detects (``u0 < 1 - nd``, nd in float32
+    as :meth:`CellTables.no_detection` computes it), the argument of ndtri (``min(lo + u1 (1 -
+    lo), 1)``), of G_inverse (``G0 + u2 (G1 - G0)``), and the rows' m and delta, ``(D,)``
+    each."""
     det = np.empty(D, dtype=np.bool_)
     x, y, m, delta = np.empty(D), np.empty(D), np.empty(D), np.empty(D)
     zero32, one32 = np.float32(0.0), np.float32(1.0)
     e = 0
     for g in range(segs.shape[0]):
-        r0, r1, ns, th, ub, us = (
-            segs[g, 0],
-            segs[g, 1],
-            segs[g, 2],
-            segs[g, 3],
-            segs[g, 4],
-            segs[g, 5],
-        )
+        r0, r1, ns, th = segs[g, 0], segs[g, 1], segs[g, 2], segs[g, 3]
+        ub, us = segs[g, 4], segs[g, 5]
         for r in range(r0, r1):
             uo = ub + (r - r0) * us
             for s in range(ns):
                 n = anc[s * th]
                 a, b = i[r, n], j[r, n]
-                nd = min(max(one32 - Rd[a] * Bd[b], zero32), one32)  # float32, as numpy
+                # float32, as numpy computes it
+                nd = min(
+                    max(one32 - np.float32(rows_m[a, 2]) * np.float32(rows_d[b, 3]), zero32), one32
+                )
                 v = uo + 3 * s
                 det[e] = u[v] < one32 - nd
-                lo = lo_row[a]
+                lo = rows_m[a, 1]
                 x[e] = min(lo + u[v + 1] * (1.0 - lo), 1.0)
-                g0 = G0_row[b]
-                y[e] = g0 + u[v + 2] * (G1_row[b] - g0)
-                m[e] = m_row[a]
-                delta[e] = d_row[b]
+                g0 = rows_d[b, 1]
+                y[e] = g0 + u[v + 2] * (rows_d[b, 2] - g0)
+                m[e] = rows_m[a, 0]
+                delta[e] = rows_d[b, 0]
                 e += 1
     return det, x, y, m, delta
 

@@ -481,9 +481,8 @@ class CellTables:
         self._inv_hm, self._inv_hd = 1.0 / hm, nd / (2 * np.pi)
         self.Qr, self.Qb = self.wr.size, self.wb.size
         self._zero = self.R.shape[0] - 1  # the row of zeros
-        self._Rd, self._Bd, self._m_row, self._lo_row, self._delta_row = _shared(
-            _SAMPLE_ROWS, (key, rule), self._sample_rows
-        )
+        rows = _shared(_SAMPLE_ROWS, (key, rule), self._sample_rows)
+        self._Rd, self._Bd, self._m_row, self._lo_row, self._delta_row, self._draw_rows = rows
 
     def _sample_rows(self) -> tuple:
         """The detection factors ``_Rd``, ``_Bd`` (float32, as :meth:`no_detection` reads
@@ -495,7 +494,10 @@ class CellTables:
         lo_row = ndtr(-m_row / model.cfg.sigma_rss)
         delta = np.arange(self.BX.shape[0]) / self._inv_hd - np.pi
         G0, G1 = model.G(np.stack([-model.fov - delta, model.fov - delta]))
-        return self.RX[:, 2].copy(), self.BX[:, 2].copy(), m_row, lo_row, (delta, G0, G1)
+        Rd, Bd = self.RX[:, 2].copy(), self.BX[:, 2].copy()
+        # the same side by side for the compiled draws, a row's values in one cache line
+        draw = (np.column_stack([m_row, lo_row, Rd]), np.column_stack([delta, G0, G1, Bd]))
+        return Rd, Bd, m_row, lo_row, (delta, G0, G1), draw
 
     def locate(self, X: np.ndarray, poses: np.ndarray) -> Located:
         """Table rows of particles ``X : (N, 3)`` seen from ``poses : (P, 3)``.
@@ -624,11 +626,7 @@ class CellTables:
         from lmswarm.model import cell_kernels as ck
 
         model, L = self.model, self.L
-        delta_row, G0_row, G1_row = self._delta_row
-        det, x, y, m, delta = ck.draw_args(
-            loc.i, loc.j, anc, u, segs, D, self._Rd, self._Bd, self._m_row, self._lo_row,
-            delta_row, G0_row, G1_row,
-        )  # fmt: skip
+        det, x, y, m, delta = ck.draw_args(loc.i, loc.j, anc, u, segs, D, *self._draw_rows)
         nt, w = ndtri(x), model.G_inverse(y)
         ca, cb = L / model.rss_max, L / (2 * model.fov)
         rows = loc.i.shape[0]
