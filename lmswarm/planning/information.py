@@ -243,6 +243,8 @@ def warm_kernels(model: SeekerModel) -> None:
     poses = np.array([[[10.0, 0.0, 0.0], [20.0, 0.0, 0.0]], [[10.0, 0.0, 0.0], [20.0, 0.0, 0.1]]])
     fixed = np.array([[5.0, 0.0, 0.0]])
     rb_information(model, X, np.full(2, 0.5), fixed, keys, poses, 2, np.random.default_rng(0))
+    tab = model.tables()  # and locate's kernels for as many pairs as a decision has
+    tab.no_detection(tab.locate(np.tile(X, (1024, 1)), poses[0]))
     _warm.append(True)
 
 
