@@ -228,13 +228,24 @@ def _draws_one_level_at_a_time(tab, loc_all, F, tree, S, anc, rng, tail):
 @needs_numba
 @pytest.mark.parametrize(
     "n_fixed, tail, horizon",
-    [(0, 0, 3), (3, 0, 3), (9, 2, 3), (3, 1, 2), (0, 3, 2), (2, 6, 2), (3, 0, 1), (0, 0, 1)],
+    [
+        (0, 0, 3),
+        (3, 0, 3),
+        (9, 2, 3),
+        (3, 1, 2),
+        (0, 2, 2),
+        (2, 6, 2),
+        (3, 0, 1),
+        (0, 0, 1),
+        (2, 3, 1),
+    ],
 )
 def test_one_pass_draws_are_the_level_by_level_draws(n_fixed, tail, horizon, monkeypatch):
     """_rb_draws (one generator call for every uniform, every pose's outcomes in one compiled
     pass) gives the outcomes, the kernel's row counts and strides of the level-by-level draws
     and leaves the generator in the same state: with and without fixed poses, tails shorter
-    than, as long as and longer than the plan (thinned from every level), horizon 1."""
+    than, as long as and longer than the plan, horizon 1 with and without a tail (thinned
+    from the first level on)."""
     sc, model, (X, W, fixed, _, _, S) = _case(4, 2, n_fixed, 0)
     A = all_sequences(horizon)
     keys, states = with_tail(
