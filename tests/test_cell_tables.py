@@ -54,10 +54,11 @@ def test_compiled_locate_and_sample_are_the_numpy_paths_bit_for_bit(bits, monkey
 
 
 @pytest.mark.skipif(not _jit.available(), reason="numba is not installed")
-def test_compiled_pairs_in_range_are_in_range_s_bit_for_bit(monkeypatch):
+def test_compiled_pairs_in_range_are_in_range_s(monkeypatch):
     """locate's one pass over the pairs (cell_kernels.near_gain) finds the pairs
-    SeekerModel.in_range finds, in its order, with its dx, dy and eq. 4's g / alpha from its
-    distances, bit for bit (pairs at the range's edge included)."""
+    SeekerModel.in_range finds, in its order, with its dx, dy bit for bit (pairs within
+    1e-10 of the range's edge included, where it takes hypot), and eq. 4's g / alpha from the
+    root of the squared distance, within locate_rows' bound of the one from in_range's."""
     from lmswarm.model import cell_kernels as ck
 
     sc = Scenario()
@@ -66,15 +67,69 @@ def test_compiled_pairs_in_range_are_in_range_s_bit_for_bit(monkeypatch):
     X = np.column_stack([rng.uniform(-700, 700, (300, 2)), rng.uniform(5, 100, 300)])
     R = float(sc.seeker.range_max)
     X[:4, :2] = [[R, 0.0], [0.0, -R], [np.nextafter(R, 0), 0.0], [R * 0.6, R * 0.8]]
+    theta = rng.uniform(-np.pi, np.pi, 40)  # 40 more within 1e-10 of the edge
+    X[4:44, :2] = (R + rng.uniform(-1e-10, 1e-10, 40))[:, None] * np.column_stack(
+        [np.cos(theta), np.sin(theta)]
+    )
     poses = np.column_stack([rng.uniform(-300, 300, (30, 2)), rng.uniform(-np.pi, np.pi, 30)])
     poses[0] = 0.0
     monkeypatch.setattr(_jit, "MODE", "numpy")
     k, dist, dx, dy = model.in_range(X, poses)
     kc, u, dxc, dyc = ck.near_gain(X, poses, R, (R * R) * (1.0 + 1e-9))
     assert 0.2 < k.size / (300 * 30) < 0.8 and 2 in k and 0 not in k
-    for a, b in [(kc, k), (dxc, dx), (dyc, dy), (u, (R - dist) / X[k % 300, 2])]:
+    assert 5 <= np.isin(np.arange(4, 44), k).sum() <= 35  # edge pairs either side
+    for a, b in [(kc, k), (dxc, dx), (dyc, dy)]:
         assert a.dtype == b.dtype
         np.testing.assert_array_equal(a, b)
+    alpha = X[k % 300, 2]
+    exact = (R - dist) / alpha
+    # the root within 4 ulp of hypot's distance (at most 600), so g / alpha within
+    # 2^-51 R / alpha of the exact one, and its own roundings
+    assert np.all(np.abs(u - exact) <= 2.0**-51 * R / alpha + 2 * np.spacing(exact))
+    assert (u != exact).any()  # the root is not hypot (so the next test's margin is needed)
+
+
+def _at_grid_edges(tab, R, rng, n, spread=3e-11):
+    """``n`` particles seen from the pose 0 whose exact grid position t = m inv_hm + 1/2
+    (hypot's distance, numpy's log1p) lies within about ``spread`` of an integer: m chosen
+    at a grid edge, the distance that gives it, a random bearing and alpha."""
+    c = tab.model.cfg
+    alpha = rng.uniform(5, 100, n)
+    reach = c.mu * np.log10(1 + R / alpha) * tab._inv_hm  # m's grid position at d = 0
+    t = np.floor(rng.uniform(1, reach - 1) + 0.5) + rng.uniform(-spread, spread, n)
+    m = (t - 0.5) / tab._inv_hm
+    d = R - alpha * np.expm1(m * np.log(10.0) / c.mu)  # eq. 4 inverted, d = R - g
+    theta = rng.uniform(-np.pi, np.pi, n)
+    return np.column_stack([d * np.cos(theta), d * np.sin(theta), alpha])
+
+
+@pytest.mark.skipif(not _jit.available(), reason="numba is not installed")
+@pytest.mark.parametrize("bits", [4, 8])
+def test_compiled_locate_at_the_grid_edges_is_the_numpy_path(bits, monkeypatch):
+    """Particles whose m lies within about 3e-11 or 1e-6 of a grid row's edge: the compiled
+    locate (g / alpha from the root of the squared distance) gives numpy's rows bit for bit,
+    those within its bound of an edge taken from hypot's distance (all of the first, some of
+    the second); so does it with every pair so taken (the margin made huge), and without any
+    so taken some rows differ (the margin is what keeps them equal)."""
+    from lmswarm.model import cell_kernels as ck
+
+    sc = Scenario().replace(quantizer={"bits": bits})
+    tab = SeekerModel(sc.seeker, sc.quantizer, sc.prior).tables()
+    R = float(sc.seeker.range_max)
+    rng = np.random.default_rng(bits + 3)
+    X = np.concatenate([_at_grid_edges(tab, R, rng, 10_000, s) for s in (3e-11, 1e-6)])
+    poses = np.zeros((1, 3))
+    monkeypatch.setattr(_jit, "MODE", "numpy")
+    ref = tab.locate(X, poses)
+    assert (ref.i < tab._zero - 1).all()
+    monkeypatch.setattr(_jit, "MODE", "numba")
+    for margin in (ck.MARGIN, 1e12):
+        monkeypatch.setattr(ck, "MARGIN", margin)
+        loc = tab.locate(X, poses)
+        np.testing.assert_array_equal(loc.i, ref.i)
+        np.testing.assert_array_equal(loc.j, ref.j)
+    monkeypatch.setattr(ck, "MARGIN", 0.0)
+    assert (tab.locate(X, poses).i != ref.i).sum() >= 1
 
 
 @pytest.mark.skipif(not _jit.available(), reason="numba is not installed")

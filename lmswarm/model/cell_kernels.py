@@ -18,27 +18,41 @@ import numpy as np
 
 from lmswarm import _jit
 
+#: how close (relative) to range_max a pair's sqrt distance must be for :func:`near_gain` to
+#: take the C library's hypot, and the margin (relative to the bound on the rounding) within
+#: which :func:`locate_rows` leaves a row index to the exact values (:meth:`CellTables.locate`)
+EDGE = 2.0**-40
+MARGIN = 1024.0
+
 
 @_jit.njit
 def near_gain(X, poses, R, R2):
     """The pairs of ``poses : (P, 3)`` and particles ``X : (N, 3)`` closer than ``R``, as
     :meth:`SeekerModel.in_range <lmswarm.model.seeker.SeekerModel.in_range>` finds them (the
-    squared distance below ``R2`` first, then the C library's hypot, which numpy calls too),
-    with what :meth:`CellTables.locate` reads of each: the flat index ``k`` into ``(P, N)`` (in
-    index order), g / alpha of eq. 4 (eq. 5's g = R - d), ``dx`` and ``dy``, ``(K,)`` each (views
-    of ``(P N,)`` buffers)."""
+    squared distance below ``R2`` first), with what :meth:`CellTables.locate` reads of each:
+    the flat index ``k`` into ``(P, N)`` (in index order), g / alpha of eq. 4 (eq. 5's g = R -
+    d), ``dx`` and ``dy``, ``(K,)`` each (views of ``(P N,)`` buffers).
+
+    d is the square root of the squared distance (within 2 ulp of the C library's hypot that
+    in_range takes, a quarter of its cost), and hypot's own value within ``R * EDGE`` of R,
+    so the pairs are in_range's exactly; g / alpha is then within a few ulp of the exact one,
+    which :func:`locate_rows` accounts for."""
     N = X.shape[0]
     size = poses.shape[0] * N
     k = np.empty(size, dtype=np.int64)
     u, dx, dy = np.empty(size), np.empty(size), np.empty(size)
+    edge = R * EDGE
     K = 0
     for p in range(poses.shape[0]):
         px, py = poses[p, 0], poses[p, 1]
         for n in range(N):
             ddx = X[n, 0] - px
             ddy = X[n, 1] - py
-            if ddx * ddx + ddy * ddy < R2:
-                d = math.hypot(ddx, ddy)
+            d2 = ddx * ddx + ddy * ddy
+            if d2 < R2:
+                d = math.sqrt(d2)
+                if abs(d - R) <= edge:  # too near the edge to tell by the root
+                    d = math.hypot(ddx, ddy)
                 if d < R:
                     k[K] = p * N + n
                     u[K] = (R - d) / X[n, 2]
@@ -49,15 +63,23 @@ def near_gain(X, poses, R, R2):
 
 
 @_jit.njit
-def locate_rows(k, l1p, atan, phi, P, N, mu, ln10, inv_hm, inv_hd, zero):
+def locate_rows(k, l1p, atan, phi, P, N, mu, ln10, inv_hm, inv_hd, zero, u, alpha, R, margin):
     """The table rows ``i, j : (P, N)`` from the pairs in range ``k`` (in index order) with
     log1p(g / alpha) ``l1p`` and the bearings arctan2(dy, dx) ``atan`` (``(K,)`` each), the
     poses' headings ``phi : (P,)``: m = mu log1p(g / alpha) / ln 10 (eq. 4) and delta (eq. 6,
     wrapped to (-pi, pi] by one shift) read at the nearest grid row; the pairs out of range
-    read the zero row of m and row 0 of delta."""
+    read the zero row of m and row 0 of delta. Also returns the pairs (indices into ``k``)
+    whose row i the caller must take from the exact g / alpha: :func:`near_gain`'s ``u`` is
+    within a few ulp of it, so m's grid position t = m inv_hm + 1/2 is within a bound b of
+    the exact one's (b = 2^-48 (inv_hm mu / ln 10 (R / alpha + u + log1p u) + t), about 8
+    times the rounding's), and int(t) is the exact one's unless t lies within ``margin`` b of
+    an integer below the zero row."""
     i = np.full(P * N, zero, dtype=np.int64)
     j = np.zeros(P * N, dtype=np.int64)
+    near = np.empty(k.size, dtype=np.int64)
+    n_near = 0
     two_pi = 2 * np.pi
+    c = inv_hm * mu / ln10
     p, end = 0, N  # the pose of pair f (k ascends: no division)
     for e in range(k.size):
         f = k[e]
@@ -65,14 +87,21 @@ def locate_rows(k, l1p, atan, phi, P, N, mu, ln10, inv_hm, inv_hd, zero):
             p += 1
             end += N
         m = mu * l1p[e] / ln10
-        i[f] = min(np.int64(m * inv_hm + 0.5), zero - 1)
+        t = m * inv_hm + 0.5
+        i[f] = min(np.int64(t), zero - 1)
+        if t < zero:
+            b = margin * 2.0**-48 * (c * (R / alpha[f - end + N] + u[e] + l1p[e]) + t)
+            fr = t - np.floor(t)
+            if fr <= b or fr >= 1.0 - b:
+                near[n_near] = e
+                n_near += 1
         d = atan[e] - phi[p]
         if d > np.pi:
             d -= two_pi
         if d <= -np.pi:
             d += two_pi
         j[f] = np.int64((d + np.pi) * inv_hd + 0.5)
-    return i.reshape((P, N)), j.reshape((P, N))
+    return i.reshape((P, N)), j.reshape((P, N)), near[:n_near]
 
 
 @_jit.njit

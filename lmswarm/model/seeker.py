@@ -514,24 +514,21 @@ class CellTables:
 
                 c = model.cfg
                 P, R = np.ascontiguousarray(poses, dtype=float), float(c.range_max)
-                k, u, dx, dy = ck.near_gain(  # in range: m's g / alpha, delta's dx, dy
-                    np.ascontiguousarray(X, dtype=float), P, R, (R * R) * (1.0 + 1e-9)
-                )
-                return Located(
-                    *ck.locate_rows(
-                        k,
-                        np.log1p(u),
-                        np.arctan2(dy, dx),
-                        np.ascontiguousarray(P[:, 2]),
-                        P.shape[0],
-                        len(X),
-                        c.mu,
-                        _LN10,
-                        self._inv_hm,
-                        self._inv_hd,
-                        self._zero,
-                    )
-                )
+                X = np.ascontiguousarray(X, dtype=float)
+                k, u, dx, dy = ck.near_gain(X, P, R, (R * R) * (1.0 + 1e-9))  # m's g / alpha
+                l1p, alpha = np.log1p(u), np.ascontiguousarray(X[:, 2])
+                i, j, near = ck.locate_rows(
+                    k, l1p, np.arctan2(dy, dx), np.ascontiguousarray(P[:, 2]), P.shape[0],
+                    len(X), c.mu, _LN10, self._inv_hm, self._inv_hd, self._zero, u, alpha, R,
+                    ck.MARGIN,
+                )  # fmt: skip
+                if near.size:  # rows too near a grid point's edge: from hypot's distance
+                    f = k.take(near)
+                    dist = np.hypot(dx.take(near), dy.take(near))
+                    l1p = np.log1p((R - dist) / alpha.take(f % len(X)))
+                    t = c.mu * l1p / _LN10 * self._inv_hm + 0.5
+                    i.ravel()[f] = np.minimum(t.astype(np.int64), self._zero - 1)
+                return Located(i, j)
             k, dist, dx, dy = model.in_range(X, poses)
             pi, ni = np.divmod(k, len(X))
             i = np.full(poses.shape[0] * len(X), self._zero, dtype=np.int64)
