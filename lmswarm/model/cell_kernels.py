@@ -5,9 +5,14 @@
 decision's 10^3-10^4 pairs (or a few hundred draws), most of them cheap elementwise steps
 whose cost is numpy's per-call overhead and one pass over memory each. These kernels do the
 elementwise steps in one pass; the transcendental functions stay numpy's and scipy's (log1p,
-arctan2, ndtri, interp: numba would call another libm, and a last-bit difference there could
-move a table index), so every value is the numpy path's bit for bit: the same IEEE
-operations in the same order (no ``fastmath``), float32 where numpy computes in float32.
+arctan2, ndtri: numba would call another libm, and a last-bit difference there could move a
+table index), so every value is the numpy path's bit for bit: the same IEEE operations in
+the same order (no ``fastmath``), float32 where numpy computes in float32.
+:func:`inverse_interp` is np.interp's arithmetic (no transcendental function), bit for bit.
+The one exception is :func:`near_gain`'s distance, the root of the squared distance where
+numpy takes hypot: what :meth:`CellTables.locate` returns from it, two row indices a pair,
+is the numpy path's by a bound on the rounding, and computed from hypot's distance where
+the bound cannot tell (:func:`locate_rows`).
 """
 
 from __future__ import annotations

@@ -509,7 +509,7 @@ class CellTables:
         poses = np.atleast_2d(poses)
         model = self.model
         if model.silent and poses.shape[0] * len(X) >= _SPARSE_MIN:
-            if _jit.enabled():  # the same values, the elementwise steps in one pass each
+            if _jit.enabled():  # the same rows (cell_kernels: by a bound, else hypot's)
                 from lmswarm.model import cell_kernels as ck
 
                 c = model.cfg
@@ -618,7 +618,7 @@ class CellTables:
         th, ub, us)``, ``D`` draws in all): the located rows ``r0 <= r < r1`` each draw ``ns``
         outcomes, the s-th from particle ``anc[s * th]`` with the uniforms ``u[ub + (r - r0) us
         + 3 s :][:3]`` (``u`` flat, float64), as :meth:`sample` draws them (the same values bit
-        for bit: ndtri and G_inverse still scipy's and numpy's, on every draw at once). Returns
+        for bit: scipy's ndtri and G_inverse's np.interp values, on every draw at once). Returns
         ``(rows of loc, S)`` ints, row r's s-th outcome at ``[r, s]``, 0 past its ``ns``."""
         from lmswarm.model import cell_kernels as ck
 
