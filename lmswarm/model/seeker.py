@@ -91,6 +91,59 @@ def _wrapped_cdf_table(xi: float, df: float, scale: float, sd: float, n: int = 8
     return grid, G
 
 
+_CELLS: dict[tuple, tuple] = {}  # SeekerModel._cells by the edges
+_SAMPLE_ROWS: dict[tuple, tuple] = {}  # CellTables' rows for sample by its tables' key
+
+
+def _shared(cache: dict, key: tuple, make) -> tuple:
+    """``make()``'s arrays, made read-only and kept under ``key`` (its values: equal models'
+    arrays are equal, so they share one copy; a model's construction then costs a key's hash
+    where it cost every outcome's or row's arrays). At most 8 keys."""
+    out = cache.get(key)
+    if out is None:
+        out = make()
+        for a in out:
+            if isinstance(a, np.ndarray):
+                a.setflags(write=False)
+            else:
+                for b in a:
+                    b.setflags(write=False)
+        while len(cache) >= 8:
+            del cache[next(iter(cache))]
+        cache[key] = out
+    return out
+
+
+#: buckets of :meth:`SeekerModel.G_inverse`'s compiled search (equal widths of G's range)
+_G_BUCKETS = 8192
+
+
+@lru_cache(maxsize=8)
+def _extended_G(xi: float, df: float, scale: float, sd: float):
+    """G's table extended by periodicity to [-3 pi, 3 pi] for branch-free interpolation: the
+    values ``Gx``, their steps ``dGx``, the grid ``Gx_grid`` where they are, its points per
+    radian ``inv_h``, and the index of G's inverse (``(start, y0, inv_w)``: the last table
+    point at or below the left edge of each of :data:`_G_BUCKETS` equal buckets of G's range
+    from ``y0``, ``inv_w`` buckets per unit; None if ``Gx`` descended anywhere). Shared by the
+    models with these noise parameters (read-only)."""
+    grid, G = _wrapped_cdf_table(xi, df, scale, sd)
+    n = grid.size - 1
+    Gx = np.concatenate([G[:-1] - 1.0, G[:-1], G + 1.0])
+    dGx = np.diff(Gx)
+    Gx_grid = np.linspace(-3 * np.pi, 3 * np.pi, Gx.size)  # where Gx is
+    assert Gx.size == 3 * n + 1
+    index = None
+    if (dGx >= 0).all():
+        y0, inv_w = float(Gx[0]), _G_BUCKETS / float(Gx[-1] - Gx[0])
+        edges = y0 + np.arange(_G_BUCKETS) / inv_w
+        start = np.maximum(np.searchsorted(Gx, edges, side="right") - 1, 0).astype(np.int64)
+        start.setflags(write=False)
+        index = (start, y0, inv_w)
+    for a in (Gx, dGx, Gx_grid):
+        a.setflags(write=False)
+    return Gx, dGx, Gx_grid, n / (2 * np.pi), index
+
+
 class SeekerModel:
     """Seeker sampling and quantized likelihoods, vectorized over particles and poses."""
 
@@ -100,28 +153,28 @@ class SeekerModel:
         self.L, self.NO_DET, self.n_outcomes = q.L, q.NO_DET, q.n_outcomes
         self.fov, self.rss_max = q.fov, q.rss_max
         self.rss_edges, self.bear_edges = q.rss_edges, q.bear_edges
-        grid, G = _wrapped_cdf_table(seeker.xi, seeker.t_df, seeker.t_scale, seeker.gauss_sd)
-        # the table extended by periodicity to [-3 pi, 3 pi] for branch-free interpolation
-        n = grid.size - 1
-        self._Gx = np.concatenate([G[:-1] - 1.0, G[:-1], G + 1.0])
-        self._dGx = np.diff(self._Gx)
-        self._Gx_grid = np.linspace(-3 * np.pi, 3 * np.pi, self._Gx.size)  # where _Gx is
-        self._inv_h = n / (2 * np.pi)
-        assert self._Gx.size == 3 * n + 1
+        self._Gx, self._dGx, self._Gx_grid, self._inv_h, self._G_index = _extended_G(
+            seeker.xi, seeker.t_df, seeker.t_scale, seeker.gauss_sd
+        )
         self.silent = seeker.beyond_range == "silent"  # no detection beyond range_max
         # the cell of each outcome, (L*L + 1,) each: rss [lo, hi), relative bearing [blo, bhi)
+        # (shared by the models with these edges: 65,537 outcomes at K = 8)
+        key = (self.L, self.NO_DET, tuple(self.rss_edges), tuple(self.bear_edges), self.fov)
+        self._cells = _shared(_CELLS, key, self._outcome_cells)
+        # the planner's tables are built with the model (shared by equal models), so the
+        # first planning decision costs what the others do (a swarm agent plans on a deadline)
+        self._tables: dict[str, CellTables] = {"bounded": CellTables(self, "bounded")}
+
+    def _outcome_cells(self) -> tuple[np.ndarray, ...]:
         o = np.arange(self.n_outcomes)
         det = o != self.NO_DET
         a, b = np.where(det, o // self.L, 0), np.where(det, o % self.L, 0)
-        self._cells = (
+        return (
             np.where(det, self.rss_edges[a], 0.0),
             np.where(det, self.rss_edges[a + 1], np.inf),
             np.where(det, self.bear_edges[b], -self.fov),
             np.where(det, self.bear_edges[b + 1], self.fov),
         )
-        # the planner's tables are built with the model (shared by equal models), so the
-        # first planning decision costs what the others do (a swarm agent plans on a deadline)
-        self._tables: dict[str, CellTables] = {"bounded": CellTables(self, "bounded")}
 
     def tables(self, rule: str = "bounded") -> CellTables:
         """The planner's :class:`CellTables` under cell rule ``rule`` (one of :data:`RULES`)."""
@@ -152,7 +205,16 @@ class SeekerModel:
 
     def G_inverse(self, y: np.ndarray) -> np.ndarray:
         """The inverse of :meth:`G` on [-3 pi, 3 pi] (linear interpolation in the same table):
-        the noise value w with G(w) = y, for drawing w by inverse CDF."""
+        the noise value w with G(w) = y, for drawing w by inverse CDF. ``np.interp(y, Gx,
+        Gx_grid)``; compiled for float64 arrays where ``_jit.enabled()``
+        (:func:`~lmswarm.model.cell_kernels.inverse_interp`: np.interp's values bit for bit,
+        its bisection of the whole table replaced by one of a bucket's points)."""
+        fast = isinstance(y, np.ndarray) and y.ndim and y.dtype == np.float64
+        if fast and self._G_index is not None and _jit.enabled():
+            from lmswarm.model import cell_kernels as ck
+
+            w = ck.inverse_interp(y.ravel(), self._Gx, self._Gx_grid, *self._G_index)
+            return w.reshape(y.shape)
         return np.interp(y, self._Gx, self._Gx_grid)
 
     def sample_noise(self, rng: np.random.Generator, size=None) -> np.ndarray:
@@ -416,17 +478,26 @@ class CellTables:
         hm, nd, out = _tables(key, rule)
         self.R, self.B, self.RX, self.BX, self.wr, self.wb, self._span = out
         self._Rf, self._Bf = self.R.ravel(), self.B.ravel()  # read at i * L + a
-        self._Rd, self._Bd = self.RX[:, 2].copy(), self.BX[:, 2].copy()
         self._inv_hm, self._inv_hd = 1.0 / hm, nd / (2 * np.pi)
         self.Qr, self.Qb = self.wr.size, self.wb.size
         self._zero = self.R.shape[0] - 1  # the row of zeros
-        # what :meth:`sample` reads of each row: m (the zero row reads the last one's),
-        # P(rss < 0 | m), and delta with the view's edges' noise CDF G(-+phi_fov - delta)
-        self._m_row = np.minimum(np.arange(self._zero + 1), self._zero - 1) / self._inv_hm
-        self._lo_row = ndtr(-self._m_row / c.sigma_rss)
+        rows = _shared(_SAMPLE_ROWS, (key, rule), self._sample_rows)
+        self._Rd, self._Bd, self._m_row, self._lo_row, self._delta_row, self._draw_rows = rows
+
+    def _sample_rows(self) -> tuple:
+        """The detection factors ``_Rd``, ``_Bd`` (float32, as :meth:`no_detection` reads
+        them) and what :meth:`sample` reads of each row: m (the zero row reads the last
+        one's), P(rss < 0 | m), and delta with the view's edges' noise CDF G(-+phi_fov -
+        delta)."""
+        model = self.model
+        m_row = np.minimum(np.arange(self._zero + 1), self._zero - 1) / self._inv_hm
+        lo_row = ndtr(-m_row / model.cfg.sigma_rss)
         delta = np.arange(self.BX.shape[0]) / self._inv_hd - np.pi
         G0, G1 = model.G(np.stack([-model.fov - delta, model.fov - delta]))
-        self._delta_row = (delta, G0, G1)
+        Rd, Bd = self.RX[:, 2].copy(), self.BX[:, 2].copy()
+        # the same side by side for the compiled draws, a row's values in one cache line
+        draw = (np.column_stack([m_row, lo_row, Rd]), np.column_stack([delta, G0, G1, Bd]))
+        return Rd, Bd, m_row, lo_row, (delta, G0, G1), draw
 
     def locate(self, X: np.ndarray, poses: np.ndarray) -> Located:
         """Table rows of particles ``X : (N, 3)`` seen from ``poses : (P, 3)``.
@@ -438,27 +509,27 @@ class CellTables:
         poses = np.atleast_2d(poses)
         model = self.model
         if model.silent and poses.shape[0] * len(X) >= _SPARSE_MIN:
-            k, dist, dx, dy = model.in_range(X, poses)
-            if _jit.enabled():  # the same values, the elementwise steps in one pass each
+            if _jit.enabled():  # the same rows (cell_kernels: by a bound, else hypot's)
                 from lmswarm.model import cell_kernels as ck
 
                 c = model.cfg
-                l1p = np.log1p(ck.gain_ratio(k, dist, X[:, 2], len(X), c.range_max))
-                return Located(
-                    *ck.locate_rows(
-                        k,
-                        l1p,
-                        np.arctan2(dy, dx),
-                        np.ascontiguousarray(poses[:, 2]),
-                        poses.shape[0],
-                        len(X),
-                        c.mu,
-                        _LN10,
-                        self._inv_hm,
-                        self._inv_hd,
-                        self._zero,
-                    )
-                )
+                P, R = np.ascontiguousarray(poses, dtype=float), float(c.range_max)
+                X = np.ascontiguousarray(X, dtype=float)
+                k, u, dx, dy = ck.near_gain(X, P, R, (R * R) * (1.0 + 1e-9))  # m's g / alpha
+                l1p, alpha = np.log1p(u), np.ascontiguousarray(X[:, 2])
+                i, j, near = ck.locate_rows(
+                    k, l1p, np.arctan2(dy, dx), np.ascontiguousarray(P[:, 2]), P.shape[0],
+                    len(X), c.mu, _LN10, self._inv_hm, self._inv_hd, self._zero, u, alpha, R,
+                    ck.MARGIN,
+                )  # fmt: skip
+                if near.size:  # rows too near a grid point's edge: from hypot's distance
+                    f = k.take(near)
+                    dist = np.hypot(dx.take(near), dy.take(near))
+                    l1p = np.log1p((R - dist) / alpha.take(f % len(X)))
+                    t = c.mu * l1p / _LN10 * self._inv_hm + 0.5
+                    i.ravel()[f] = np.minimum(t.astype(np.int64), self._zero - 1)
+                return Located(i, j)
+            k, dist, dx, dy = model.in_range(X, poses)
             pi, ni = np.divmod(k, len(X))
             i = np.full(poses.shape[0] * len(X), self._zero, dtype=np.int64)
             j = np.zeros(i.size, dtype=np.int64)
@@ -499,7 +570,13 @@ class CellTables:
         return r[..., 3 + c0 : 3 + c1], b[..., 3:], nd, Hc
 
     def no_detection(self, loc: Located) -> np.ndarray:
-        """P(no detection | r_n), ``(P, N)``: 1 - P(in range, rss >= 0) P(in view)."""
+        """P(no detection | r_n), ``(P, N)``: 1 - P(in range, rss >= 0) P(in view), in float32;
+        compiled (one pass, the same float32 operations) where ``_jit.enabled()``."""
+        f32 = np.float32
+        if _jit.enabled() and loc.i.ndim == 2 and self._Rd.dtype == self._Bd.dtype == f32:
+            from lmswarm.model import cell_kernels as ck
+
+            return ck.no_detection(loc.i, loc.j, self._Rd, self._Bd)
         sr, sb = self._Rd.take(loc.i), self._Bd.take(loc.j)
         return _clip(1.0 - sr * sb, 0.0, 1.0)
 
@@ -517,16 +594,10 @@ class CellTables:
         """
         model, L = self.model, self.L
         if _jit.enabled() and nd is None:  # the same values, the elementwise steps compiled
-            from lmswarm.model import cell_kernels as ck
-
-            delta_row, G0_row, G1_row = self._delta_row
-            det, x, y, m, delta = ck.sample_args(
-                loc.i, loc.j, anc, U, self._Rd, self._Bd, self._m_row, self._lo_row,
-                delta_row, G0_row, G1_row,
-            )  # fmt: skip
-            nt, w = ndtri(x), model.G_inverse(y)
-            ca, cb = L / model.rss_max, L / (2 * model.fov)
-            return ck.sample_cells(det, m, nt, w, delta, model.cfg.sigma_rss, ca, model.fov, cb, L)
+            P, S = loc.i.shape[0], anc.size
+            segs = np.array([[0, P, S, 1, 0, 3 * S if U.shape[0] > 1 else 0]], dtype=np.int64)
+            u = np.ascontiguousarray(U, dtype=float).reshape(-1)
+            return self.draws(loc, np.asarray(anc, dtype=np.int64), u, segs, P * S, S)
         a_loc = loc.take((slice(None), anc))
         nd_a = self.no_detection(a_loc) if nd is None else nd.take(anc, axis=1)
         det = U[..., 0] < 1.0 - nd_a
@@ -538,6 +609,27 @@ class CellTables:
         w = model.G_inverse(G0 + U[..., 2] * (G1 - G0))  # eq. 7, in view
         b = _clip((delta + w + model.fov) * (L / (2 * model.fov)), 0, L - 1).astype(np.int64)
         return np.where(det, a * L + b, L * L)
+
+    def draws(
+        self, loc: Located, anc: np.ndarray, u: np.ndarray, segs: np.ndarray, D: int, S: int
+    ) -> np.ndarray:
+        """:meth:`sample`'s outcomes for many groups of poses at once, compiled
+        (:func:`~lmswarm.model.cell_kernels.draw_args`: ``segs : (G, 6)`` rows ``(r0, r1, ns,
+        th, ub, us)``, ``D`` draws in all): the located rows ``r0 <= r < r1`` each draw ``ns``
+        outcomes, the s-th from particle ``anc[s * th]`` with the uniforms ``u[ub + (r - r0) us
+        + 3 s :][:3]`` (``u`` flat, float64), as :meth:`sample` draws them (the same values bit
+        for bit: scipy's ndtri and G_inverse's np.interp values, on every draw at once). Returns
+        ``(rows of loc, S)`` ints, row r's s-th outcome at ``[r, s]``, 0 past its ``ns``."""
+        from lmswarm.model import cell_kernels as ck
+
+        model, L = self.model, self.L
+        det, x, y, m, delta = ck.draw_args(loc.i, loc.j, anc, u, segs, D, *self._draw_rows)
+        nt, w = ndtri(x), model.G_inverse(y)
+        ca, cb = L / model.rss_max, L / (2 * model.fov)
+        rows = loc.i.shape[0]
+        return ck.draw_cells(
+            det, m, nt, w, delta, segs, rows, S, model.cfg.sigma_rss, ca, model.fov, cb, L
+        )
 
     def lik(self, loc: Located, o: np.ndarray, nd: np.ndarray | None = None) -> np.ndarray:
         """p(o_ps | r_n) for outcomes ``o : (P, S)`` at the located poses: ``(P, S, N)``.
