@@ -546,11 +546,6 @@ def warm_kernels(sc: Scenario) -> None:
     model = SeekerModel(sc.seeker, sc.quantizer, sc.prior)
     warm_planner(model)
     warm(model)
-    from lmswarm.model.dynamics_kernel import warm as warm_poses
-    from lmswarm.planning.tie_kernel import warm as warm_ties
-
-    warm_poses()
-    warm_ties()
     if sc.planner.method == "coverage":
         from lmswarm.planning.coverage_kernel import warm as warm_coverage
 

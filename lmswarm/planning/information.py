@@ -235,7 +235,8 @@ def warm_kernels(model: SeekerModel) -> None:
     """Compile the compiled kernels now (or load them from numba's disk cache), when they
     are enabled, with one small call: a swarm agent plans on a deadline, so its first decision
     should cost what the others do (the model builds the planner's tables for the same
-    reason). Once per process; draws from a generator of its own."""
+    reason). Once per process; draws from a generator of its own. A decision's pose and
+    tie-break kernels (:mod:`~lmswarm.model.dynamics_kernel`, :mod:`.tie_kernel`) too."""
     if _warm or not _jit.enabled():
         return
     X = np.array([[0.0, 0.0, 22.0], [50.0, 0.0, 22.0]])
@@ -245,6 +246,11 @@ def warm_kernels(model: SeekerModel) -> None:
     rb_information(model, X, np.full(2, 0.5), fixed, keys, poses, 2, np.random.default_rng(0))
     tab = model.tables()  # and locate's kernels for as many pairs as a decision has
     tab.no_detection(tab.locate(np.tile(X, (1024, 1)), poses[0]))
+    from lmswarm.model import dynamics_kernel  # the decision's poses and its tie-break
+    from lmswarm.planning import tie_kernel
+
+    dynamics_kernel.warm()
+    tie_kernel.warm()
     _warm.append(True)
 
 
