@@ -360,3 +360,20 @@ def test_the_kernels_band_tables_are_computed_once_per_set_of_tables():
     assert k3 is not k1 and information._kernel_tables(ref) is not k3
     for a, b in zip(k1, k3, strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def test_a_cached_band_table_made_writable_again_is_computed_afresh():
+    """The cache holds a set of tables only while they stay read-only: one made writable after
+    it was cached (and perhaps changed) is looked up afresh, not served the old bands."""
+    sc = _scenario(4)
+    t1 = SeekerModel(sc.seeker, sc.quantizer, sc.prior).tables()
+    ref = copy.copy(t1)
+    ref.RX = t1.RX.copy()
+    ref.RX.setflags(write=False)
+    k1 = information._kernel_tables(ref)
+    assert information._kernel_tables(ref) is k1  # read-only: cached
+    ref.RX.setflags(write=True)
+    ref.RX[100, 3:] = 0.0  # row 100 loses its mass: an empty band
+    k2 = information._kernel_tables(ref)
+    assert k2 is not k1
+    assert (k2[0][100], k2[1][100]) == (1, 0) != (k1[0][100], k1[1][100])

@@ -291,11 +291,13 @@ def _kernel_tables(tab: CellTables) -> tuple[np.ndarray, ...]:
     only while those are read-only: equal models share one set of tables (``seeker._tables``),
     so this runs once per process and set of parameters, not once per model (1.6 ms at K = 4,
     3.7 ms at K = 8, for each agent of each replicate), and a lookup is a dict probe and three
-    identity tests. A table replaced or made writable is computed afresh."""
+    identity tests. A table replaced or made writable (at any time) is computed afresh."""
     RX, wr, wb = tab.RX, tab.wr, tab.wb
     hit = _KERNEL_TABLES.get(id(RX))
     if hit is not None and hit[0] is RX and hit[1] is wr and hit[2] is wb:
-        return hit[3]
+        if not (RX.flags.writeable or wr.flags.writeable or wb.flags.writeable):
+            return hit[3]
+        del _KERNEL_TABLES[id(RX)]  # made writable since: it may have changed
     lo, hi = _bands(RX)
     out = (lo, hi, *_band_table(RX, lo, hi), np.outer(wb.astype(float), wr.astype(float)))
     if not (RX.flags.writeable or wr.flags.writeable or wb.flags.writeable):
