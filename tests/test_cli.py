@@ -91,9 +91,10 @@ def test_bad_values_are_one_line(args, capsys):
     assert err.startswith("lmswarm: error:") and len(err.splitlines()) == 1
 
 
-def test_console_script_bad_option_has_no_traceback():
+@pytest.mark.parametrize("module", ["lmswarm.cli", "lmswarm"])
+def test_console_script_bad_option_has_no_traceback(module):
     r = subprocess.run(
-        [sys.executable, "-m", "lmswarm.cli", "simulate", "--method", "bogus"],
+        [sys.executable, "-m", module, "simulate", "--method", "bogus"],
         check=False,
         capture_output=True,
         text=True,
