@@ -30,6 +30,8 @@ SMALL = Scenario().replace(
     planner={"plan_particles": 30},
     scenario={"n_steps": 5, "agents": 2},
 )
+#: runs of the killed Monte Carlo: enough that the kill after the first lands mid-way
+KILL_RUNS = 24
 TIMING = ("wall_s", "decision_ms", "cpu_s")  # the values that depend on the machine
 
 
@@ -49,14 +51,16 @@ def runs_csv(out: Path) -> list[list[str]]:
 
 def test_a_killed_montecarlo_resumes_to_the_uninterrupted_outputs(tmp_path):
     """SIGKILL after the first stored run, then the same call: the store rows, runs.csv,
-    curves.npz and run arrays equal those of a run never interrupted."""
+    curves.npz and run arrays equal those of a run never interrupted. KILL_RUNS runs, so the kill
+    lands mid-way however quick a run is (a run of this scenario is tens of ms; with 6, all
+    were stored before the kill once the replicates got faster)."""
     killed, clean = tmp_path / "killed", tmp_path / "clean"
     code = (
         "from lmswarm.config import Scenario; from lmswarm.experiments.montecarlo import "
         "run_montecarlo; from pathlib import Path; "
         "sc = Scenario().replace(filter={'particles': 60}, planner={'plan_particles': 30}, "
         "scenario={'n_steps': 5, 'agents': 2}); "
-        f"run_montecarlo(sc, 6, 4, 1, Path({str(killed)!r}), quiet=True)"
+        f"run_montecarlo(sc, {KILL_RUNS}, 4, 1, Path({str(killed)!r}), quiet=True)"
     )
     env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
     proc = subprocess.Popen([sys.executable, "-c", code], env=env, cwd=ROOT)
@@ -76,10 +80,10 @@ def test_a_killed_montecarlo_resumes_to_the_uninterrupted_outputs(tmp_path):
         proc.wait(timeout=30)
     with Store(killed) as st:
         part = len(st.done_all())
-    assert 1 <= part < 6
-    s = run_montecarlo(SMALL, 6, 4, 2, killed, quiet=True)
-    assert s["resumed"] == part and s["runs"] == 6
-    ref = run_montecarlo(SMALL, 6, 4, 2, clean, quiet=True)
+    assert 1 <= part < KILL_RUNS
+    s = run_montecarlo(SMALL, KILL_RUNS, 4, 2, killed, quiet=True)
+    assert s["resumed"] == part and s["runs"] == KILL_RUNS
+    ref = run_montecarlo(SMALL, KILL_RUNS, 4, 2, clean, quiet=True)
     assert rows(killed) == rows(clean)
     assert runs_csv(killed) == runs_csv(clean)
     for k in ("rmse_mean", "entropy_mean", "crb_sqrt_mean", "efficiency", "links"):
