@@ -311,7 +311,9 @@ def test_changed_cell_in_same_folder_is_refused(tmp_path):
 
 
 def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
-    text = TINY.replace("n_steps = 5", "n_steps = 6")
+    # 8 replicates a cell, 32 runs: the kill after the first stored lands mid-way however
+    # quick a run is (test_store's 6 tiny runs were all stored before its kill once)
+    text = TINY.replace("n_steps = 5", "n_steps = 6").replace("replicates = 3", "replicates = 8")
     path = write(tmp_path, text)
     killed, clean = tmp_path / "killed", tmp_path / "clean"
     code = (
@@ -339,7 +341,7 @@ def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
     finally:
         proc.wait(timeout=30)
     assert proc.returncode == -signal.SIGKILL
-    total = 4 * 3
+    total = 4 * 8
     with Store(killed) as st:
         part = len(st.done_all())
     assert 1 <= part < total
