@@ -32,9 +32,10 @@ import argparse
 import json
 import os
 import statistics
-import subprocess
 import sys
 from pathlib import Path
+
+from bench_replicate import run as run_child  # this folder's: the fresh-process child
 
 CHILD = r"""
 import json, sys, time
@@ -126,7 +127,6 @@ for k, f in calls.items():
     out[k] = round(best, 2)
 print(json.dumps({"funcs": out, "src": sys.modules[simulate.__module__].__file__}))
 """
-SITE = "import json, sysconfig; p = sysconfig.get_paths(); print(json.dumps([p['purelib'], p['platlib']]))"  # noqa: E501
 NAMES = (
     "rollout",
     "step",
@@ -141,24 +141,9 @@ NAMES = (
 
 
 def run(tree: Path, python: str, seed: int, code: str = CHILD) -> dict:
-    q = subprocess.run([python, "-c", SITE], capture_output=True, text=True, check=True)
-    path = os.pathsep.join([str(tree.resolve()), *dict.fromkeys(json.loads(q.stdout))])
-    env = dict(os.environ, PYTHONPATH=path)
-    for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        env[v] = "1"
-    out = subprocess.run(
-        [python, "-S", "-c", code, str(seed)],
-        env=env,
-        capture_output=True,
-        text=True,
-        check=True,
-        cwd=tree,
-    )
-    row = json.loads(out.stdout.strip().splitlines()[-1])
-    src = Path(row.pop("src")).resolve()
-    if tree.resolve() not in src.parents:
-        raise SystemExit(f"the child ran the simulator of {src}, not of {tree}")
-    return row["funcs"]
+    """The per-function figures ``code`` prints on ``tree`` (:func:`bench_replicate.run`'s
+    fresh ``python -S`` child)."""
+    return run_child(tree, python, seed, code)["funcs"]
 
 
 def main() -> None:

@@ -50,7 +50,9 @@ print(json.dumps({"cpu_s": cpu, "rmse": float(res.rmse[-1].mean()), "src": src})
 SITE = "import json, sysconfig; p = sysconfig.get_paths(); print(json.dumps([p['purelib'], p['platlib']]))"  # noqa: E501
 
 
-def run(tree: Path, python: str, seed: int) -> dict:
+def run(tree: Path, python: str, seed: int, code: str = CHILD) -> dict:
+    """The JSON row ``code`` (by default :data:`CHILD`) prints for ``seed``, run in a fresh
+    ``python -S`` on ``tree`` (the module docstring says why), its ``src`` checked and removed."""
     q = subprocess.run([python, "-c", SITE], capture_output=True, text=True, check=True)
     site = json.loads(q.stdout)
     path = os.pathsep.join([str(tree.resolve()), *dict.fromkeys(site)])
@@ -58,7 +60,7 @@ def run(tree: Path, python: str, seed: int) -> dict:
     for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         env[v] = "1"
     out = subprocess.run(
-        [python, "-S", "-c", CHILD, str(seed)],
+        [python, "-S", "-c", code, str(seed)],
         env=env,
         capture_output=True,
         text=True,

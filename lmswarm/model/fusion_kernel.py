@@ -855,9 +855,9 @@ def warm(model) -> None:
         pair_loglik(model, np.zeros((1, 3)) + 1.0, np.zeros((1, 3)), np.zeros(1, np.int64), 0.0)
         in_range(model, np.zeros((1, 3)) + 1.0, np.zeros((1, 3)))
         ess_line(np.zeros(2), np.zeros(2), 0.0, 1.0, 1.0, 1)
-        batch_prob(
-            model, np.zeros((1, 3)) + 1.0, np.zeros((1, 3)), np.zeros(1, np.int64), 0.0, np.ones(1)
-        )
+        # seeker.prob's kernel (batch_prob, now only the tests' reference, is not warmed: the
+        # filter's batches go through fuse_batch)
+        pair_prob(model, np.zeros((1, 3)) + 1.0, np.zeros((1, 3)), np.zeros(1, np.int64))
         one, zero = np.ones(1), np.zeros(1)
         X1, P1, o1 = np.zeros((1, 3)) + 1.0, np.zeros((1, 3)), np.zeros(1, np.int64)
         fuse_batch(model, X1, P1, o1, 0.0, one, zero, zero.copy(), 0.0)
