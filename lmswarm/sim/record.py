@@ -268,13 +268,8 @@ class Recorder:
         fuse_s: Sequence[float],
     ) -> None:
         self.est[k, i] = est
-        self.cov[k, i] = (
-            cov if type(cov) is np.ndarray and cov.shape == (2, 2) else np.reshape(cov, (2, 2))
-        )
-        if len(fuse_s) == 2:  # the two numbers, not a sequence converted to an array
-            self.fuse_s[k, i, 0], self.fuse_s[k, i, 1] = fuse_s
-        else:
-            self.fuse_s[k, i] = fuse_s
+        self.cov[k, i] = np.reshape(cov, (2, 2))
+        self.fuse_s[k, i] = fuse_s
 
     def belief(self, i: int, X: np.ndarray | None, W: np.ndarray | None) -> None:
         """Agent i's final particles X (N, 3) and weights W (N,) (None: a Gaussian belief)."""
